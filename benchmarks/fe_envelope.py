@@ -1,7 +1,12 @@
-"""Envelope of the FE foot: per foot angle, ramp the heel/ball indentation in 0.5 mm warm-started
-steps until the force passes 2600 N or a step cannot converge; then cold and warm solves on a
-grid up to the envelope's max_indentation (append "ramp" or "grid" to run one part). Writes
-benchmarks/results/fe_envelope_<level>.json.
+"""Envelope of the FE foot, in three parts (append "ramp", "edge" or "grid" to run one):
+- ramp: per foot angle (every 0.025 rad where the toe folds, -0.9 ... -0.1), ramp the heel/ball
+  indentation in 0.5 mm warm-started steps (a failed step solved again cold) until the force
+  passes 2600 N or a step cannot converge;
+- knots: the envelope's INDENTATION_KNOTS from the coarse and default ramps (printed);
+- edge: cold solves half-way between knots, 0.5 mm inside the interpolated edge (where the jump
+  optimiser's envelope constraint and clamp put the deepest poses);
+- grid: cold and warm solves on a grid up to the envelope's max_indentation.
+Writes benchmarks/results/fe_envelope_<level>.json.
     flock /tmp/fefarm-heavy.lock scripts/with-venv python benchmarks/fe_envelope.py LEVEL [ramp]
 """
 
@@ -16,7 +21,11 @@ import numpy as np
 import workers.foot.model as foot_model
 from workers.foot import FootError, FootModel
 
-RAMP_THETAS = (-0.9, -0.75, -0.6, -0.45, -0.3, -0.15, 0.0, 0.15, 0.4)
+# depths [m] where a cold solve stalls though the ramp went deeper (the edge check found them:
+# the toe's equilibrium is not unique, and a ramp can stay on a branch a cold path leaves);
+# default mesh, from the NotConverged message's last pose
+COLD_STALLS = {-0.45: 0.00933}
+RAMP_THETAS = (*np.round(np.arange(-0.9, -0.0999, 0.025), 3).tolist(), 0.0, 0.15, 0.4)
 
 
 def ball_height(model: FootModel, theta: float, d: float) -> float:
@@ -35,10 +44,16 @@ def ramp(level: str) -> list[dict]:
             state, d, last = None, 0.0, (0.0, 0.0, 0.0)
             while True:
                 d += 5e-4
+                y = ball_height(model, th, d)
                 try:
-                    sol = model.solve(ball_height(model, th, d), th, warm_start=state)
+                    sol = model.solve(y, th, warm_start=state)
                 except FootError:
-                    break
+                    # as a farm worker does: a failed warm start is solved again cold (the
+                    # toe's snap-through can stop the step from just before it, not the path)
+                    try:
+                        sol = model.solve(y, th)
+                    except FootError:
+                        break
                 state, last = sol.state, (d, sol.force, sol.state.phalanx[2] - th)
                 if sol.force > 2600.0:
                     break
@@ -51,6 +66,59 @@ def ramp(level: str) -> list[dict]:
         return out
     finally:
         foot_model.INDENTATION_KNOTS = knots
+
+
+def knots(inset: float = 5e-4, force_cap: float = 2600.0) -> tuple[tuple, tuple]:
+    """INDENTATION_KNOTS from the coarse and default ramps: per angle the smallest limit of both
+    levels and of the neighbouring angles whose ramp failed (the failure depth is irregular in
+    the angle; a ramp stopped by the force cap bounds only its own angle), minus `inset`."""
+    results = Path(__file__).with_name("results")
+    ramps = [
+        {
+            r["foot_angle"]: r
+            for r in json.loads((results / f"fe_envelope_{lv}.json").read_text())["ramp"]
+        }
+        for lv in ("coarse", "default")
+    ]
+    thetas = sorted(ramps[0])
+    own = [min(r[t]["indentation"] for r in ramps) for t in thetas]
+    failed = [
+        min((r[t]["indentation"] for r in ramps if r[t]["force"] <= force_cap), default=np.inf)
+        for t in thetas
+    ]
+    depth = []
+    for i, t in enumerate(thetas):
+        near = [failed[j] for j in (i - 1, i + 1) if 0 <= j < len(thetas)]
+        limit = min(own[i], *near, COLD_STALLS.get(t, np.inf))
+        depth.append(np.floor((limit - inset) / 5e-4 + 1e-6) * 5e-4)  # on the 0.5 mm grid
+    return tuple(thetas), tuple(round(float(d), 4) for d in depth)
+
+
+def edge(level: str, inset: float = 5e-4) -> list[dict]:
+    """Cold solves half-way between the knots (and on them), `inset` inside the edge."""
+    model = FootModel.from_level(level)
+    knots = np.asarray(foot_model.INDENTATION_KNOTS[0])
+    thetas = np.sort(np.concatenate([knots, 0.5 * (knots[1:] + knots[:-1])]))
+    out = []
+    for th in thetas:
+        d = model.max_indentation(th) - inset
+        row = {"foot_angle": float(th), "indentation": d}
+        try:
+            sol = model.solve(ball_height(model, th, d), th, time_limit=60.0)
+            row |= {"cold": "ok", "force": sol.force, "seconds": sol.seconds}
+        except FootError as e:
+            row |= {"cold": type(e).__name__, "error": str(e)}
+        out.append(row)
+        print(
+            f"edge theta={th:+.4f} at {d * 1e3:.2f} mm: {row['cold']}"
+            + (f", F={row['force']:.0f} N" if "force" in row else ""),
+            flush=True,
+        )
+    bad = [r for r in out if r["cold"] != "ok"]
+    print(
+        f"edge: {len(out) - len(bad)}/{len(out)} poses converged cold {inset * 1e3:.1f} mm inside"
+    )
+    return out
 
 
 def grid(level: str, n_theta: int, n_depth: int) -> list[dict]:
@@ -86,12 +154,18 @@ def grid(level: str, n_theta: int, n_depth: int) -> list[dict]:
 
 if __name__ == "__main__":
     level = sys.argv[1] if len(sys.argv) > 1 else "default"
-    parts = sys.argv[2:] or ["ramp", "grid"]
-    res = {"level": level}
+    parts = sys.argv[2:] or ["ramp", "edge", "grid"]
+    path = Path(__file__).with_name("results") / f"fe_envelope_{level}.json"
+    res = json.loads(path.read_text()) if path.exists() else {}
+    res["level"] = level
     if "ramp" in parts:
         res["ramp"] = ramp(level)
+    if "knots" in parts:  # after both levels' ramps: the tuple for workers/foot/model.py
+        print("INDENTATION_KNOTS =", knots())
+        sys.exit(0)
+    if "edge" in parts:
+        res["edge"] = edge(level)
     if "grid" in parts:
         res["grid"] = grid(level, n_theta=8, n_depth=3)
-    path = Path(__file__).with_name("results")
-    path.mkdir(exist_ok=True)
-    (path / f"fe_envelope_{level}.json").write_text(json.dumps(res, indent=1))
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(json.dumps(res, indent=1))

@@ -85,6 +85,22 @@ def test_warm_start_matches_cold_solve_and_costs_fewer_iterations(model):
     assert warm.newton_iterations < cold.newton_iterations
 
 
+def test_cold_solve_is_quasi_static_loading_past_the_toe_snap(model):
+    """A cold solve follows the foot loaded from contact onset in small steps: at a steep
+    forefoot pose (the free toe snaps through on the way down) it lands on the same equilibrium
+    as a ramp of 0.5 mm warm-started steps, and its increments never exceed 0.5 mm of travel."""
+    th, d = -0.6, 0.008
+    cold = model.solve(ball_height(model, th, d), th)
+    state = None
+    for di in np.arange(5e-4, d + 1e-9, 5e-4):
+        state = model.solve(ball_height(model, th, di), th, warm_start=state).state
+    ramp = model.solve(ball_height(model, th, d), th, warm_start=state)
+    check_equilibrium(cold)
+    assert np.allclose(cold.values[:2], ramp.values[:2], rtol=5e-3)
+    assert abs(cold.state.phalanx[2] - ramp.state.phalanx[2]) < 0.01  # the same toe branch
+    assert cold.stats["increments"] >= d / model.settings.ramp_increment
+
+
 @pytest.fixture(scope="module")
 def standing(model):
     """Talus height carrying 368 N at theta = 0, found by a secant iteration on the force."""

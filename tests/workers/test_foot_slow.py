@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from workers.foot import FootModel, PoseOutsideEnvelope
+from workers.foot import FootModel, NotConverged, PoseOutsideEnvelope
+from workers.foot.solver import SolverSettings
 
 pytestmark = pytest.mark.slow
 
@@ -78,3 +79,18 @@ def test_envelope_grid_converges_cold_and_warm_and_edges_are_refused():
         with pytest.raises(PoseOutsideEnvelope, match="talus_height"):
             model.solve(y_out, th)
     assert not failures, failures
+
+
+def test_cold_solve_where_the_full_jump_job_stopped():
+    """At foot_angle -0.48 rad, 7.9 mm heel/ball indentation (default mesh) a cold path in
+    growing increments carries the free toe past its snap-through onto a branch that folds at
+    7.8 mm (NotConverged: the full jump job of 2026-12-15 stopped there); the quasi-static cold
+    path (increments of at most 0.5 mm of talus travel) converges, in equilibrium."""
+    th, d = -0.48, 0.0079
+    growing = FootModel.from_level("default", settings=SolverSettings(ramp_increment=1.0))
+    with pytest.raises(NotConverged):
+        growing.solve(ball_height(growing, th, d), th, time_limit=120.0)
+    model = FootModel.from_level("default")
+    sol = model.solve(ball_height(model, th, d), th, time_limit=120.0)
+    assert abs(sol.force - sol.contact_force) <= 1e-3 * sol.force
+    assert 200.0 < sol.force < 400.0

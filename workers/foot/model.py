@@ -34,15 +34,26 @@ MTP_ELEMENTS = NeoHookean(E=1.0e6, nu=0.3)
 
 # admissible poses (docs/fe_foot.md, "Envelope"): foot_angle range, talus height range, and the
 # largest indentation of the undeformed heel/ball skin (toes excluded) below the ground, linear
-# in foot_angle between knots: 0.5 mm inside the last converged step of warm-started ramps on the
-# coarse and default meshes (benchmarks/fe_envelope.py); ~3 body weights for theta >= 0, less
-# where the free toe's dorsiflexion limits the forefoot (docs/fe_foot.md, "Envelope")
+# in foot_angle between knots every 0.025 rad where the toe folds: 0.5 mm inside the smallest
+# last converged ramp step of this angle and its neighbours, coarse and default meshes
+# (`benchmarks/fe_envelope.py LEVEL ramp`, then `knots`); 2500-3100 N for theta >= -0.15, less
+# where the free toe's dorsiflexion folds the tissue at the MTP joint
 FOOT_ANGLE = (-0.9, 0.4)
 TALUS_HEIGHT = (0.0, 1.0)
-INDENTATION_KNOTS = (
-    (-0.9, -0.75, -0.6, -0.45, -0.3, -0.15, 0.0, 0.15, 0.4),
-    (0.0060, 0.0065, 0.0100, 0.0080, 0.0085, 0.0080, 0.0060, 0.0090, 0.0095),
+# fmt: off
+_KNOT_ANGLES = (  # rad
+    -0.9, -0.875, -0.85, -0.825, -0.8, -0.775, -0.75, -0.725, -0.7, -0.675, -0.65, -0.625, -0.6,
+    -0.575, -0.55, -0.525, -0.5, -0.475, -0.45, -0.425, -0.4, -0.375, -0.35, -0.325, -0.3, -0.275,
+    -0.25, -0.225, -0.2, -0.175, -0.15, -0.125, -0.1, 0.0, 0.15, 0.4,
 )
+_KNOT_DEPTHS_MM = (
+    6.0, 6.0, 7.0, 7.0, 7.5, 8.0, 7.5, 7.5, 7.5, 9.0, 9.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0,
+    10.0, 8.5, 9.0, 9.0, 8.5, 8.5, 8.5, 8.5, 8.5, 8.0, 8.0, 8.0, 8.0, 8.0, 7.5, 7.5, 6.0, 9.0,
+    9.5,
+)
+# fmt: on
+INDENTATION_KNOTS = (_KNOT_ANGLES, tuple(round(v * 1e-3, 7) for v in _KNOT_DEPTHS_MM))
+
 
 # equilibrium check on every solve: |force - contact resultant| <= this * max(|force|, 1 N)
 EQUILIBRIUM_TOL = 1e-3
@@ -272,17 +283,23 @@ class FootModel:
             return FootSolution(np.zeros(4), True, 0, time.perf_counter() - t0, self._state(rigid))
         st = Stats()
         deadline = t0 + float(time_limit)
-        start = None
-        if warm_start is not None:
-            start = self._config(warm_start)
-            ds0 = 1.0
-        if start is None or not self.in_contact(start.pose[None])[0]:
-            y0 = self.onset_height(theta)
-            lam0 = start.lam if start is not None else np.zeros(ntis)
-            start = self.solver.rigid(np.array([y0, theta]), np.zeros_like(lam0))
-            ds0 = self.settings.first_indentation / max(y0 - y, 1e-12)
+        start = self._config(warm_start) if warm_start is not None else None
+        cold = start is None or not self.in_contact(start.pose[None])[0]
+        y0 = self.onset_height(theta)
+        travel = max(y0 - y, 1e-12)
         try:
-            cfg = self.solver.path(start, target, ds0, deadline, st)
+            if not cold:
+                cfg = self.solver.path(start, target, 1.0, deadline, st)
+            else:  # quasi-static loading from contact onset, as the foot is loaded in life
+                onset = self.solver.rigid(np.array([y0, theta]), np.zeros(ntis))
+                cfg = self.solver.path(
+                    onset,
+                    target,
+                    self.settings.first_indentation / travel,
+                    deadline,
+                    st,
+                    max_ds=self.settings.ramp_increment / travel,
+                )
         except NotConverged as e:
             raise NotConverged(f"pose (talus_height={y}, foot_angle={theta}): {e}") from None
         return self._solution(cfg, st, time.perf_counter() - t0)

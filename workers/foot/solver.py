@@ -46,6 +46,9 @@ class SolverSettings:
     max_uzawa: int = 30
     max_increments: int = 200
     first_indentation: float = 5e-4  # cold start: first increment of talus travel [m]
+    # cold start: largest increment of talus travel [m]; larger ones can carry the free toe
+    # past its snap-through onto an equilibrium branch that folds early (2-3 mm sooner)
+    ramp_increment: float = 5e-4
     min_step: float = 1e-4  # smallest increment as a fraction of the path
     grow: float = 1.6
     easy_iterations: int = 4
@@ -358,16 +361,24 @@ class Solver:
         return cfg.ev.pressure.copy(), float(dev)
 
     def path(
-        self, start: Config, target: np.ndarray, ds0: float, deadline: float, st: Stats
+        self,
+        start: Config,
+        target: np.ndarray,
+        ds0: float,
+        deadline: float,
+        st: Stats,
+        max_ds: float = 1.0,
     ) -> Config:
-        """Continue from a solved configuration to the target pose; raises NotConverged."""
+        """Continue from a solved configuration to the target pose, in increments of at most
+        `max_ds` of the path; raises NotConverged."""
         s = self.settings
         p0 = start.pose.copy()
         cur, prev = start, None
-        sval, ds, ds_prev = 0.0, min(1.0, ds0), None
+        sval, ds, ds_prev = 0.0, min(1.0, ds0, max_ds), None
+        n0 = st.increments
         try:
             while True:
-                if st.increments >= s.max_increments:
+                if st.increments - n0 >= s.max_increments:
                     raise NotConverged(f"no convergence within {s.max_increments} increments")
                 s_new = min(1.0, sval + ds)
                 pose = p0 + s_new * (target - p0)
@@ -403,7 +414,7 @@ class Solver:
                 ds_prev = s_new - sval
                 sval = s_new
                 easy = st.newton_iterations - n_before <= s.easy_iterations
-                ds = min(1.0 - sval, ds * (s.grow if easy else 1.0))
+                ds = min(1.0 - sval, max_ds, ds * (s.grow if easy else 1.0))
         except TimeoutError:
             raise NotConverged("time limit reached before convergence") from None
 
