@@ -13,6 +13,7 @@ Run: flock /tmp/fefarm-heavy.lock scripts/with-venv python benchmarks/surrogate_
 
 from __future__ import annotations
 
+import os
 import platform
 import sys
 import tempfile
@@ -33,7 +34,15 @@ from surrogate.core import FEJob  # noqa: E402
 from surrogate.dispatch import Dispatcher  # noqa: E402
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def fe_throughput(router, session) -> dict:
+    """Median wall time of 16 equal jobs on 1 and 2 workers, and the CPU seconds each process
+    spent per run (workers, the dispatcher = this process, the router): where the time goes."""
     from workers.foot import FootModel
 
     model = FootModel.from_level("coarse")
@@ -46,19 +55,21 @@ def fe_throughput(router, session) -> dict:
         ns = f"b-{uuid.uuid4().hex[:8]}"
         sp = Spawner(router, ns)
         try:
-            for _ in range(n):
-                sp("worker", "--mesh", "coarse")
+            workers = [sp("worker", "--mesh", "coarse").proc.pid for _ in range(n)]
             d = Dispatcher(session, Keys(ns), model.fingerprint)
             while d.status()["idle"] < n:
                 time.sleep(0.05)
+            pids = {"workers": workers, "dispatcher": [os.getpid()], "router": [router.proc.pid]}
+            cpu0 = {k: sum(cpu_seconds(p) for p in v) for k, v in pids.items()}
             runs = []
             for _ in range(3):
                 t = time.perf_counter()
                 res = d.solve(jobs)
                 runs.append(time.perf_counter() - t)
                 assert all(hasattr(r, "values") for r in res), res
+            cpu = {k: (sum(cpu_seconds(p) for p in v) - cpu0[k]) / 3 for k, v in pids.items()}
             d.close()
-            out[n] = float(np.median(runs))
+            out[n] = {"seconds": float(np.median(runs)), "cpu": cpu}
         finally:
             sp.stop()
     return out
@@ -204,11 +215,19 @@ def main() -> None:
         )
         cap = dispatcher_capacity(router)
         print(f"dispatcher capacity, 200 zero-cost simulated workers: {cap:.0f} jobs/s")
-        thr = fe_throughput(router, session)
+        farm = fe_throughput(router, session)
+        thr = {n: farm[n]["seconds"] for n in farm}
         print(
             f"16 equal cold coarse FE solves: 1 worker {thr[1]:.2f} s, 2 workers {thr[2]:.2f} s, "
             f"speed-up {thr[1] / thr[2]:.2f}x (median of 3)"
         )
+        for n, r in farm.items():
+            c = r["cpu"]
+            print(
+                f"  CPU seconds per run with {n} worker(s): workers {c['workers']:.2f}, "
+                f"dispatcher {c['dispatcher']:.2f}, router {c['router']:.2f} "
+                f"(wall {r['seconds']:.2f} s x 2 cores = {2 * r['seconds']:.2f} core-s)"
+            )
         bare = bare_throughput()
         print(
             f"the same 16 solves in plain processes (no Zenoh): 1 process {bare[1]:.2f} s, "
