@@ -24,7 +24,7 @@ POSES = [
         "forefoot",
         -0.3,
         0.006,
-        marks=pytest.mark.xfail(strict=True, reason="force -2.2 %, moment -2.1 % (limit 2 %)"),
+        marks=pytest.mark.xfail(strict=True, reason="force -2.10 %, moment -2.01 % (limit 2 %)"),
     ),
 ]
 
