@@ -2,8 +2,10 @@
 simulated workers, and a 33-pose surrogate query over Zenoh vs in process.
 
 Everything runs against a real router (`fefarm router`) with real processes where it matters:
-- throughput: 16 equal cold coarse-mesh solves dispatched to 1, then 2 `fefarm worker`s, and
-  the same solves in 1 vs 2 plain processes (the machine's ceiling for two workers);
+- throughput: 16 equal cold coarse-mesh solves dispatched to a farm of 1 and one of 2
+  `fefarm worker`s, run alternately five times (the speed-up is the median of the five ratios,
+  each pair under the same load of this shared machine), and the same solves in 1 vs 2 plain
+  processes, also alternately (the machine's ceiling for two workers);
 - capacity: 200 in-process queryables that answer at once (each with its own ready token), the
   Dispatcher handing 3000 jobs to them: jobs/s is the dispatcher's own ceiling;
 - round trip: `fefarm surrogate` on a database of synthetic points; one 33-pose batch of hits
@@ -40,9 +42,11 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def fe_throughput(router, session) -> dict:
-    """Median wall time of 16 equal jobs on 1 and 2 workers, and the CPU seconds each process
-    spent per run (workers, the dispatcher = this process, the router): where the time goes."""
+def fe_throughput(router, session, pairs: int = 5) -> dict:
+    """16 equal jobs on a 1-worker and a 2-worker farm, both up at once, run alternately `pairs`
+    times: the speed-up is the median of the pairs' ratios (each pair sees the same load on
+    this shared machine). Also the CPU seconds each process spent per run (workers, the
+    dispatcher = this process, the router): where the time goes."""
     from workers.foot import FootModel
 
     model = FootModel.from_level("coarse")
@@ -50,29 +54,46 @@ def fe_throughput(router, session) -> dict:
     # efficiency, not load imbalance between unequal jobs
     onset = float(model.indentation(np.array([[0.0, 0.05]]))[0])
     jobs = [FEJob((onset - 0.001, 0.05))] * 16
-    out = {}
-    for n in (1, 2):
-        ns = f"b-{uuid.uuid4().hex[:8]}"
-        sp = Spawner(router, ns)
-        try:
+    spawners, farms = [], {}
+    try:
+        for n in (1, 2):
+            ns = f"b-{uuid.uuid4().hex[:8]}"
+            sp = Spawner(router, ns)
+            spawners.append(sp)
             workers = [sp("worker", "--mesh", "coarse").proc.pid for _ in range(n)]
             d = Dispatcher(session, Keys(ns), model.fingerprint)
             while d.status()["idle"] < n:
                 time.sleep(0.05)
-            pids = {"workers": workers, "dispatcher": [os.getpid()], "router": [router.proc.pid]}
-            cpu0 = {k: sum(cpu_seconds(p) for p in v) for k, v in pids.items()}
-            runs = []
-            for _ in range(3):
+            d.solve(jobs[:n])  # first touch outside the timing
+            farms[n] = (d, workers)
+        seconds = {1: [], 2: []}
+        cpu = {n: {"workers": 0.0, "dispatcher": 0.0, "router": 0.0} for n in farms}
+        for _ in range(pairs):
+            for n, (d, workers) in farms.items():
+                pids = {
+                    "workers": workers,
+                    "dispatcher": [os.getpid()],
+                    "router": [router.proc.pid],
+                }
+                cpu0 = {k: sum(cpu_seconds(p) for p in v) for k, v in pids.items()}
                 t = time.perf_counter()
                 res = d.solve(jobs)
-                runs.append(time.perf_counter() - t)
+                seconds[n].append(time.perf_counter() - t)
                 assert all(hasattr(r, "values") for r in res), res
-            cpu = {k: (sum(cpu_seconds(p) for p in v) - cpu0[k]) / 3 for k, v in pids.items()}
+                for k, v in pids.items():
+                    cpu[n][k] += (sum(cpu_seconds(p) for p in v) - cpu0[k]) / pairs
+        ratios = np.array(seconds[1]) / np.array(seconds[2])
+        return {
+            "seconds": {n: float(np.median(v)) for n, v in seconds.items()},
+            "ratios": ratios.tolist(),
+            "speedup": float(np.median(ratios)),
+            "cpu": cpu,
+        }
+    finally:
+        for d, _ in farms.values():
             d.close()
-            out[n] = {"seconds": float(np.median(runs)), "cpu": cpu}
-        finally:
+        for sp in spawners:
             sp.stop()
-    return out
 
 
 def _bare_solves(args: tuple[float, int]) -> float:
@@ -87,7 +108,7 @@ def _bare_solves(args: tuple[float, int]) -> float:
     return time.perf_counter() - t
 
 
-def bare_throughput() -> dict:
+def bare_throughput(pairs: int = 5) -> dict:
     """The machine's own ceiling: the same 16 solves in 1 vs 2 plain processes, no Zenoh, no
     dispatcher (what two workers could reach at best on these two cores)."""
     import multiprocessing as mp
@@ -96,17 +117,19 @@ def bare_throughput() -> dict:
 
     model = FootModel.from_level("coarse")
     y = float(model.indentation(np.array([[0.0, 0.05]]))[0]) - 0.001
-    out = {}
+    seconds = {1: [], 2: []}
     with mp.get_context("spawn").Pool(2) as pool:
         pool.map(_bare_solves, [(y, 1), (y, 1)])  # imports and first-touch outside the timing
-        for n in (1, 2):
-            runs = []
-            for _ in range(3):
+        for _ in range(pairs):  # 1 and 2 processes alternately, as the farms above
+            for n in (1, 2):
                 t = time.perf_counter()
                 pool.map(_bare_solves, [(y, 16 // n)] * n)
-                runs.append(time.perf_counter() - t)
-            out[n] = float(np.median(runs))
-    return out
+                seconds[n].append(time.perf_counter() - t)
+    ratios = np.array(seconds[1]) / np.array(seconds[2])
+    return {
+        "seconds": {n: float(np.median(v)) for n, v in seconds.items()},
+        "speedup": float(np.median(ratios)),
+    }
 
 
 def dispatcher_capacity(router, n_workers: int = 200, n_jobs: int = 3000) -> float:
@@ -216,23 +239,24 @@ def main() -> None:
         cap = dispatcher_capacity(router)
         print(f"dispatcher capacity, 200 zero-cost simulated workers: {cap:.0f} jobs/s")
         farm = fe_throughput(router, session)
-        thr = {n: farm[n]["seconds"] for n in farm}
+        thr = farm["seconds"]
         print(
-            f"16 equal cold coarse FE solves: 1 worker {thr[1]:.2f} s, 2 workers {thr[2]:.2f} s, "
-            f"speed-up {thr[1] / thr[2]:.2f}x (median of 3)"
+            f"16 equal cold coarse FE solves, 1- and 2-worker farms run alternately: 1 worker "
+            f"{thr[1]:.2f} s, 2 workers {thr[2]:.2f} s (medians); speed-up {farm['speedup']:.2f}x "
+            f"(median of the pairs' ratios " + ", ".join(f"{r:.2f}" for r in farm["ratios"]) + ")"
         )
-        for n, r in farm.items():
-            c = r["cpu"]
+        for n, c in farm["cpu"].items():
             print(
                 f"  CPU seconds per run with {n} worker(s): workers {c['workers']:.2f}, "
                 f"dispatcher {c['dispatcher']:.2f}, router {c['router']:.2f} "
-                f"(wall {r['seconds']:.2f} s x 2 cores = {2 * r['seconds']:.2f} core-s)"
+                f"(wall {thr[n]:.2f} s x 2 cores = {2 * thr[n]:.2f} core-s)"
             )
         bare = bare_throughput()
         print(
-            f"the same 16 solves in plain processes (no Zenoh): 1 process {bare[1]:.2f} s, "
-            f"2 processes {bare[2]:.2f} s, speed-up {bare[1] / bare[2]:.2f}x: the machine's "
-            f"ceiling; the farm reaches {(thr[1] / thr[2]) / (bare[1] / bare[2]):.0%} of it"
+            f"the same 16 solves in plain processes (no Zenoh), alternately: 1 process "
+            f"{bare['seconds'][1]:.2f} s, 2 processes {bare['seconds'][2]:.2f} s, speed-up "
+            f"{bare['speedup']:.2f}x (median of the pairs' ratios): the machine's ceiling; the "
+            f"farm reaches {farm['speedup'] / bare['speedup']:.0%} of it"
         )
     finally:
         session.close()
