@@ -42,6 +42,12 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def equal_job_height(model) -> float:
+    """Talus height of the throughput jobs: 16 cold solves of equal cost (one pose, 1 mm deep at
+    foot_angle 0.05 rad), so that the ratio is parallel efficiency, not load imbalance."""
+    return float(model.indentation(np.array([[0.0, 0.05]]))[0]) - 0.001
+
+
 def fe_throughput(router, session, pairs: int = 5) -> dict:
     """16 equal jobs on a 1-worker and a 2-worker farm, both up at once, run alternately `pairs`
     times: the speed-up is the median of the pairs' ratios (each pair sees the same load on
@@ -50,10 +56,7 @@ def fe_throughput(router, session, pairs: int = 5) -> dict:
     from workers.foot import FootModel
 
     model = FootModel.from_level("coarse")
-    # 16 cold solves of equal cost (one pose, 1 mm deep at 0.05 rad): the ratio is parallel
-    # efficiency, not load imbalance between unequal jobs
-    onset = float(model.indentation(np.array([[0.0, 0.05]]))[0])
-    jobs = [FEJob((onset - 0.001, 0.05))] * 16
+    jobs = [FEJob((equal_job_height(model), 0.05))] * 16
     spawners, farms = [], {}
     try:
         for n in (1, 2):
@@ -115,8 +118,7 @@ def bare_throughput(pairs: int = 5) -> dict:
 
     from workers.foot import FootModel
 
-    model = FootModel.from_level("coarse")
-    y = float(model.indentation(np.array([[0.0, 0.05]]))[0]) - 0.001
+    y = equal_job_height(FootModel.from_level("coarse"))
     seconds = {1: [], 2: []}
     with mp.get_context("spawn").Pool(2) as pool:
         pool.map(_bare_solves, [(y, 1), (y, 1)])  # imports and first-touch outside the timing

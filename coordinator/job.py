@@ -38,9 +38,9 @@ from coordinator.results import (
 
 SOURCES = ("fe", "surrogate", "exact")
 # m: the optimiser's region is the foot model's envelope shrunk by this much in talus height;
-# trial simulations beyond it are clamped to it. Measured: the envelope's edge between its
-# knots is not always solvable (a cold solve at foot_angle -0.47 rad failed 0.01 mm above the
-# edge), and 0.5 mm inside is where the knots were set against measured ramps (docs/fe_foot.md)
+# trial simulations beyond it are clamped to it. 0.5 mm inside the edge is where the envelope
+# check solved every knot and mid-point cold (docs/fe_foot.md); on the edge itself a cold solve
+# failed 0.01 mm short (foot_angle -0.47 rad, the envelope of before 2026-12-15)
 ENVELOPE_MARGIN = 5e-4
 
 

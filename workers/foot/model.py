@@ -284,13 +284,12 @@ class FootModel:
         st = Stats()
         deadline = t0 + float(time_limit)
         start = self._config(warm_start) if warm_start is not None else None
-        cold = start is None or not self.in_contact(start.pose[None])[0]
-        y0 = self.onset_height(theta)
-        travel = max(y0 - y, 1e-12)
         try:
-            if not cold:
+            if start is not None and self.in_contact(start.pose[None])[0]:
                 cfg = self.solver.path(start, target, 1.0, deadline, st)
             else:  # quasi-static loading from contact onset, as the foot is loaded in life
+                y0 = self.onset_height(theta)
+                travel = max(y0 - y, 1e-12)
                 onset = self.solver.rigid(np.array([y0, theta]), np.zeros(ntis))
                 cfg = self.solver.path(
                     onset,

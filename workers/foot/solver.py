@@ -375,10 +375,9 @@ class Solver:
         p0 = start.pose.copy()
         cur, prev = start, None
         sval, ds, ds_prev = 0.0, min(1.0, ds0, max_ds), None
-        n0 = st.increments
         try:
             while True:
-                if st.increments - n0 >= s.max_increments:
+                if st.increments >= s.max_increments:
                     raise NotConverged(f"no convergence within {s.max_increments} increments")
                 s_new = min(1.0, sval + ds)
                 pose = p0 + s_new * (target - p0)
