@@ -301,7 +301,9 @@ private_key = "{certs}/router.key"
         with pytest.raises(ConnectionError):
             client(info["endpoint"])  # without the CA
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(30) == 0
+        # read its output while it stops: unread, a full pipe would block its last writes
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0, out
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)

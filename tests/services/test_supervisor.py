@@ -128,7 +128,9 @@ def test_up_reports_a_killed_child_restarts_it_and_sigterm_stops_all():
         assert len(routers) == 1 and routers[0]["pid"] != router_pid
         new_pid = routers[0]["pid"]
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(20) == 0
+        # read its output while it stops: unread, a full pipe would block its last writes
+        out, _ = proc.communicate(timeout=20)
+        assert proc.returncode == 0, out
         assert pid_gone(new_pid) and pid_gone(router_pid)
     finally:
         if proc.poll() is None:
@@ -201,7 +203,9 @@ def test_up_starts_every_registered_role_and_stops_them_all(tmp_path):
             os.kill(info["children"]["worker-1"], signal.SIGKILL)
             assert read_until(proc, lines, "[supervisor] worker-1 restarted", 120), "".join(lines)
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(60) == 0
+        # read its output while it stops: unread, a full pipe would block its last writes
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 0, out
         assert all(pid_gone(p) for p in info["children"].values())
     finally:
         if proc.poll() is None:
@@ -263,7 +267,9 @@ def test_up_with_connect_adds_workers_to_an_existing_router(router, namespace):
         assert len(state["workers"]) == 2
         assert {s["pid"] for s in state["services"]} == set(info["children"].values())
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(60) == 0
+        # read its output while it stops: unread, a full pipe would block its last writes
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 0, out
         assert router.proc.poll() is None  # the head's router is untouched
     finally:
         if proc.poll() is None:
