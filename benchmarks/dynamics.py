@@ -75,7 +75,7 @@ def rhs_split(model, x0, foot) -> dict[str, float]:
         def __init__(self, n):
             self.out = foot.loads(np.full(2 * n, 0.066), np.zeros(2 * n))
 
-        def loads(self, y, theta):
+        def loads(self, y, theta, rates=None):
             return self.out
 
     out = {}

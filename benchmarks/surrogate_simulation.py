@@ -52,7 +52,7 @@ class Timed:
     def __init__(self, sur: Surrogate) -> None:
         self.sur, self.seconds, self.calls = sur, 0.0, 0
 
-    def loads(self, y, theta):
+    def loads(self, y, theta, rates=None):
         t = time.perf_counter()
         out = self.sur.query(np.column_stack([y, theta]), solve).values
         self.seconds += time.perf_counter() - t
@@ -61,7 +61,7 @@ class Timed:
 
 
 class Direct:
-    def loads(self, y, theta):
+    def loads(self, y, theta, rates=None):
         return analytic(np.column_stack([y, theta]))
 
 

@@ -104,6 +104,7 @@ class _Chain(NamedTuple):
     accel_w: np.ndarray  # sqrt(m_b) (g - dJ_b/dt q'), same rows, [N, 14]
     ankle_jy: np.ndarray  # rotational part of the ankle y-Jacobians, [N, 2, 7]
     poses: np.ndarray  # foot poses (ankle y, foot angle) [N, 2, 2]
+    pose_rates: np.ndarray  # their time derivatives [N, 2, 2] (m/s, rad/s)
 
 
 def _chain(model: Model, q: np.ndarray, qd: np.ndarray) -> _Chain:
@@ -126,7 +127,16 @@ def _chain(model: Model, q: np.ndarray, qd: np.ndarray) -> _Chain:
     ankle_jy = (wx @ tab.ankle_jac).reshape(n, 2, 7)
     ankle_y = q[:, 1:2] + wy @ tab.ankle_paths
     foot_angle = ang[:, tab.foot_vectors]
-    return _Chain(mass, wj, accel_w, ankle_jy, np.stack((ankle_y, foot_angle), axis=-1))
+    ankle_y_rate = qd[:, 1:2] + (ankle_jy @ qd[:, 2:, None])[:, :, 0]
+    foot_angle_rate = qd @ tab.foot_angles.T
+    return _Chain(
+        mass,
+        wj,
+        accel_w,
+        ankle_jy,
+        np.stack((ankle_y, foot_angle), axis=-1),
+        np.stack((ankle_y_rate, foot_angle_rate), axis=-1),
+    )
 
 
 def _generalized_forces(model: Model, ch: _Chain, joint_moments, foot_force, foot_moment):
@@ -180,14 +190,16 @@ def state_rate(
 
     Also returns the foot poses [N, 2, 2] (ankle y, foot angle) and loads [N, 2, 4] at x: the pose
     depends on q only, so it is known before the accelerations and queried once for all
-    simulations and both feet.
+    simulations and both feet. The foot is also told each pose's rate (where the path goes next;
+    a surrogate may solve ahead of it).
     """
     n = x.shape[0]
     q, qd = x[:, :N_Q], x[:, N_Q : 2 * N_Q]
     l, a = x[:, 18 : 18 + N_MUSCLES], x[:, 18 + N_MUSCLES :]
     ch = _chain(model, q, qd)
     poses = ch.poses
-    loads = checked_loads(foot, poses.reshape(2 * n, 2)).reshape(n, 2, 4)
+    rates = ch.pose_rates.reshape(2 * n, 2)
+    loads = checked_loads(foot, poses.reshape(2 * n, 2), rates).reshape(n, 2, 4)
     force, v, adot = muscle_rates(model.muscles, q[:, 3:], l, a, u)
     tau = force @ model.muscles.moment_arms + passive_moments(model.passive, q[:, 3:], qd[:, 3:])
     qdd = _solve(model, ch, tau, loads[:, :, 0], loads[:, :, 1])

@@ -5,7 +5,9 @@ contract): inputs `y` = ankle (talus) height above the ground [m] and `theta` = 
 [rad, 0 = flat, + = toes up]; outputs, columns in this order: `force` [N, vertical, on the foot at
 the ankle, + up], `moment` [N m about the ankle, CCW +], `peak_pressure` [Pa], `peak_von_mises`
 [Pa]. The real foot is the FE model behind the surrogate; the dynamics calls `loads` once per
-right-hand-side evaluation for every simulation and both feet at once.
+right-hand-side evaluation for every simulation and both feet at once, and passes each pose's
+rate `rates` [m, 2] (d talus_height/dt [m/s], d foot_angle/dt [rad/s]): where the path goes next,
+which a surrogate may use to solve ahead of it. A foot model is free to ignore it.
 """
 
 from __future__ import annotations
@@ -20,8 +22,11 @@ OUTPUTS = ("force", "moment", "peak_pressure", "peak_von_mises")
 
 @runtime_checkable
 class FootLoads(Protocol):
-    def loads(self, y: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """float64[m] ankle heights and foot angles -> float64[m, 4] loads (OUTPUTS order)."""
+    def loads(
+        self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
+    ) -> np.ndarray:
+        """float64[m] ankle heights and foot angles (and optionally their rates float64[m, 2])
+        -> float64[m, 4] loads (OUTPUTS order)."""
         ...
 
 
@@ -57,12 +62,18 @@ class EnvelopeClamp:
     ) -> None:
         self.foot, self.lowest, self.angles, self.stiffness = foot, lowest, angles, stiffness
 
-    def loads(self, y: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    def loads(
+        self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
+    ) -> np.ndarray:
         theta = np.asarray(theta, dtype=float)
         clipped = np.clip(theta, *self.angles)
         edge = self.lowest(clipped)
-        out = np.array(self.foot.loads(np.maximum(y, edge), clipped), dtype=float)
         depth = np.maximum(edge - np.asarray(y, dtype=float), 0.0)
+        if rates is not None:
+            # a pose moved to the edge is not where its path goes: no rate to extrapolate
+            moved = (depth > 0) | (clipped != theta)
+            rates = np.where(moved[:, None], 0.0, rates)
+        out = np.array(self.foot.loads(np.maximum(y, edge), clipped, rates), dtype=float)
         if depth.any():
             force = out[:, 0]
             walled = force + self.stiffness * depth
@@ -97,9 +108,11 @@ class FootLoadsError(ValueError):
     """A foot model returned something that is not a finite float64[m, 4] array."""
 
 
-def checked_loads(foot: FootLoads, poses: np.ndarray) -> np.ndarray:
-    """foot.loads on poses [m, 2], checked for shape and finiteness."""
-    out = np.asarray(foot.loads(poses[:, 0], poses[:, 1]), dtype=float)
+def checked_loads(
+    foot: FootLoads, poses: np.ndarray, rates: np.ndarray | None = None
+) -> np.ndarray:
+    """foot.loads on poses [m, 2] (with their rates [m, 2]), checked for shape and finiteness."""
+    out = np.asarray(foot.loads(poses[:, 0], poses[:, 1], rates), dtype=float)
     if out.shape != (poses.shape[0], len(OUTPUTS)):
         raise FootLoadsError(
             f"{type(foot).__name__}.loads returned shape {out.shape}, "

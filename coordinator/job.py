@@ -47,8 +47,10 @@ ENVELOPE_MARGIN = 1e-4
 
 
 class Farm(Protocol):
-    def loads(self, y: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """FootLoads: float64[m] poses -> float64[m, 4] loads."""
+    def loads(
+        self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
+    ) -> np.ndarray:
+        """FootLoads: float64[m] poses (and their rates) -> float64[m, 4] loads."""
         ...
 
     @property
@@ -99,9 +101,11 @@ class Tally:
         self.sources: list[np.ndarray] = []
         self.seconds = 0.0  # wall time spent waiting for foot loads
 
-    def loads(self, y: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    def loads(
+        self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
+    ) -> np.ndarray:
         t0 = time.perf_counter()
-        values = self.farm.loads(y, theta)
+        values = self.farm.loads(y, theta, rates)
         self.seconds += time.perf_counter() - t0
         self.sources.append(np.asarray(self.farm.last_source))
         return values

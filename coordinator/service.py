@@ -38,7 +38,7 @@ from coordinator.results import read_json, write_json
 from services.codec import ENCODING, CodecError, SchemaError, pack, unpack
 from services.keys import Keys
 from services.rpc import Context, call
-from services.runtime import Service, ensure_one_blas_thread
+from services.runtime import Service, one_blas_thread
 
 FINAL_STATES = ("done", "failed", "cancelled")
 
@@ -234,8 +234,11 @@ class ClientFarm:
         self.foot_angle_range = foot_angle_range
         self.last_source = np.array([], dtype=str)
 
-    def loads(self, y: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        values, source = self.client.predict(np.column_stack([np.ravel(y), np.ravel(theta)]))
+    def loads(
+        self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
+    ) -> np.ndarray:
+        poses = np.column_stack([np.ravel(y), np.ravel(theta)])
+        values, source = self.client.predict(poses, rates)
         self.last_source = np.asarray(source)
         return values
 
@@ -299,7 +302,7 @@ def worker_args(spec: JobSpec) -> list[str]:
 def cmd_coordinator(args: argparse.Namespace) -> int:
     from surrogate.dispatch import Dispatcher
 
-    ensure_one_blas_thread()
+    one_blas_thread()
 
     with Service(args, role="coordinator") as svc:
         book = JobBook(Path(args.state_dir) / f"jobs-{args.namespace}.json")
@@ -483,7 +486,7 @@ def verify_embedded(args: argparse.Namespace) -> int:
     surrogate simulation through the surrogate service, the direct one on its FE workers."""
     import sys
 
-    ensure_one_blas_thread()  # the job's simulations run here: compute as its coordinator did
+    one_blas_thread()  # the job's simulations run here: compute as its coordinator did
 
     from coordinator.jobfile import job_from_dict
     from coordinator.verify import verify_run

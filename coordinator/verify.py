@@ -42,7 +42,9 @@ class DirectFE:
     _warm: list[tuple[np.ndarray, dict[str, np.ndarray]]] = field(default_factory=list)
     recent: int = 8
 
-    def loads(self, y: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    def loads(
+        self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
+    ) -> np.ndarray:
         poses = np.column_stack([y, theta])
         out = np.zeros((len(poses), len(OUTPUTS)))
         contact = np.flatnonzero(self.in_contact(poses))

@@ -26,7 +26,9 @@ class AnalyticFoot:
         self.calls = 0
         self.poses = 0
 
-    def loads(self, y: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    def loads(
+        self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
+    ) -> np.ndarray:
         self.calls += 1
         self.poses += len(y)
         c, s = np.cos(theta), np.sin(theta)

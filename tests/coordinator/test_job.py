@@ -33,7 +33,7 @@ class AnalyticFarm:
         self.points: list[np.ndarray] = []
         self.last_source = np.array([], dtype=str)
 
-    def loads(self, y, theta):
+    def loads(self, y, theta, rates=None):
         values = self.foot.loads(y, theta)
         source = np.where(values[:, 0] > 0, "surrogate", "exact").astype("<U9")
         fe = np.flatnonzero(values[:, 0] > 0)[::3]
@@ -60,7 +60,7 @@ def test_tally_attributes_rows_to_simulations():
         def __init__(self):
             self.last_source = None
 
-        def loads(self, y, theta):
+        def loads(self, y, theta, rates=None):
             self.last_source = np.array(["fe" if v > 0 else "exact" for v in y])
             return np.zeros((len(y), 4))
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from coordinator import dynamics
-from coordinator.model import N_Q, Model
+from coordinator.model import N_MUSCLES, N_Q, N_STATES, Model
 
 MODEL = Model.from_preset("gerritsen")
 RNG = np.random.default_rng(7)
@@ -186,3 +186,23 @@ def test_batched_equals_single():
             MODEL, q[i : i + 1], qd[i : i + 1], tau[i : i + 1], f[i : i + 1], m[i : i + 1]
         )
         assert np.abs(one[0] - batch[i]).max() <= 1e-12 * (1 + np.abs(batch[i]).max())
+
+
+def test_pose_rates_are_time_derivatives_of_foot_poses():
+    """The rates passed to the foot (where its path goes next) are d/dt of foot_poses along
+    q' (complex step: exact to round-off)."""
+    q, qd = random_states(20)
+    u = np.full((20, N_MUSCLES), 0.3)
+    seen = {}
+
+    class Recorder:
+        def loads(self, y, theta, rates=None):
+            seen["rates"] = rates
+            return np.zeros((len(y), 4))
+
+    x = np.full((20, N_STATES), 0.1)
+    x[:, :N_Q], x[:, N_Q : 2 * N_Q] = q, qd
+    dynamics.state_rate(MODEL, x, u, Recorder())
+    for i in range(20):
+        want = complex_step(lambda z: dynamics.foot_poses(MODEL, z)[0], q[i], qd[i])
+        np.testing.assert_allclose(seen["rates"].reshape(20, 2, 2)[i], want, rtol=0, atol=1e-12)

@@ -126,7 +126,7 @@ def test_squat_on_the_fe_foot():
     class FE(DirectFE):
         calls = 0
 
-        def loads(self, y, theta):
+        def loads(self, y, theta, rates=None):
             self.calls += 1
             return super().loads(y, theta)
 

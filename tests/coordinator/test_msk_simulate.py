@@ -160,7 +160,7 @@ def test_raw_state_is_not_an_initial_state(x0):
 
 def test_bad_foot_output_is_a_typed_error(x0):
     class NanFoot(AnalyticFoot):
-        def loads(self, y, theta):
+        def loads(self, y, theta, rates=None):
             out = super().loads(y, theta)
             out[0, 1] = np.nan
             return out
@@ -169,7 +169,7 @@ def test_bad_foot_output_is_a_typed_error(x0):
         simulate(MODEL, extensors()[None], NanFoot(), x0=x0, t_max=0.01)
 
     class ShortFoot(AnalyticFoot):
-        def loads(self, y, theta):
+        def loads(self, y, theta, rates=None):
             return super().loads(y, theta)[:, :2]
 
     with pytest.raises(FootLoadsError, match="shape"):
@@ -264,7 +264,7 @@ def test_envelope_clamp_and_margin(jumps, x0):
     assert np.all(margin < 0) and margin.min() == pytest.approx(-2e-3, abs=1e-12)
 
     class Recording:
-        def loads(self, y, theta):
+        def loads(self, y, theta, rates=None):
             self.y = np.array(y)
             return np.tile([100.0, 5.0, 1e5, 2e5], (len(y), 1))
 
@@ -285,7 +285,7 @@ def test_envelope_clamp_and_margin_at_the_ends_of_the_foot_angle_range():
     from coordinator.foot import ANGLE_ARM, EnvelopeClamp, envelope_margin
 
     class Recording:
-        def loads(self, y, theta):
+        def loads(self, y, theta, rates=None):
             self.theta = np.array(theta)
             out = np.tile([100.0, 5.0, 1e5, 2e5], (len(y), 1))
             out[np.asarray(y) > 1.0] = 0.0  # out of contact

@@ -83,7 +83,7 @@ class NoSquatFoot(AnalyticFoot):
     """A surrogate-like foot that refuses the static squat's first pose (feet flat, 1 mm deep),
     as a surrogate refused a Newton step of a squat solved on it (PoseOutsideEnvelope)."""
 
-    def loads(self, y, theta):
+    def loads(self, y, theta, rates=None):
         start = Model.from_preset("gerritsen").sole_depth - 1e-3
         if np.any((np.asarray(y) == start) & (np.asarray(theta) == 0.0)):
             raise ValueError("the squat was solved on the surrogate")
