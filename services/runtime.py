@@ -28,6 +28,7 @@ from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
 import zenoh
+from threadpoolctl import threadpool_limits
 
 from services.config import DEFAULT_LEASE_MS, load_security, open_session, session_config
 from services.keys import Keys
@@ -49,19 +50,23 @@ CONNECT_STEP_MS = 1000
 ONE_BLAS_THREAD = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
-def ensure_one_blas_thread() -> None:
-    """Re-execute this `fefarm` command with one BLAS thread if it has more.
+def one_blas_thread() -> None:
+    """Compute with one BLAS thread in this process, however the command was started.
 
     Every service computes with one: two FE workers, the surrogate and the coordinator share two
-    cores here, and the answers do not depend on how the command was started. With two BLAS
+    cores here, and the answers must not depend on how the command was started. With two BLAS
     threads the coordinator's initial state (the static squat) moved by up to 1.8e-8 and a full
-    jump job ended at 23.39 instead of 23.10 cm (docs/optimisation.md). The BLAS reads the
-    variables once, when numpy loads, which already happened; so call this before any Zenoh
-    session is opened."""
-    if all(os.environ.get(k) == v for k, v in ONE_BLAS_THREAD.items()):
-        return
+    jump job ended at 23.39 instead of 23.10 cm (docs/optimisation.md). A BLAS reads the
+    variables only when it loads, which for numpy's has already happened: so the limit is set in
+    the loaded libraries (threadpoolctl), and the variables cover libraries loaded later and the
+    processes this one starts. Call it before anything computes."""
     os.environ.update(ONE_BLAS_THREAD)
-    os.execv(sys.executable, [sys.executable, "-m", "services.cli", *sys.argv[1:]])
+    # scipy ships an OpenBLAS of its own, loaded with scipy.linalg: load it now so that it is
+    # limited too (a library loaded after threadpool_limits keeps its own thread count)
+    import numpy  # noqa: F401
+    import scipy.linalg  # noqa: F401
+
+    threadpool_limits(1)
 
 
 def new_id(role: str) -> str:

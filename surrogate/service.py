@@ -159,9 +159,9 @@ class _Publisher:
 
 
 def cmd_surrogate(args: argparse.Namespace) -> int:
-    from services.runtime import Service, ensure_one_blas_thread
+    from services.runtime import Service, one_blas_thread
 
-    ensure_one_blas_thread()
+    one_blas_thread()
     from surrogate.core import Surrogate
     from surrogate.dispatch import Dispatcher
     from surrogate.lazy import LazyLearner

@@ -12,6 +12,9 @@ as a separate process (the real port is read from its READY line).
                   (pass `router=` for another router); returns a `Child` (`.proc`, `.info`);
                   `spawn.output(child)` is what it printed. Every spawned process group is
                   stopped at teardown, SIGKILL after 5 s, so no test leaves an orphan.
+
+The whole session computes with one BLAS thread (pytest_configure), as every fefarm command does:
+`python -m pytest` started without scripts/with-venv gives the same round-off.
 """
 
 from __future__ import annotations
@@ -26,6 +29,12 @@ from typing import Any
 import pytest
 
 from services.supervisor import Child, ChildSpec, Supervisor
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    from services.runtime import one_blas_thread
+
+    one_blas_thread()
 
 
 class Capture(io.TextIOBase):

@@ -12,7 +12,7 @@ shows as each worker's age of last beat. A warm-started solve that does not conv
 again cold (within the time limit). Typed
 error replies name the problem: SchemaError (bad message), InvalidPose, PoseOutsideEnvelope,
 InvalidState, NotConverged, FingerprintMismatch (the job is for another FE model).
-The worker runs with one BLAS thread (services.runtime.ensure_one_blas_thread), so N workers on
+The worker runs with one BLAS thread (services.runtime.one_blas_thread), so N workers on
 N cores do not oversubscribe them.
 """
 
@@ -94,9 +94,9 @@ def solve_job(
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from services.runtime import Service, ensure_one_blas_thread
+    from services.runtime import Service, one_blas_thread
 
-    ensure_one_blas_thread()
+    one_blas_thread()
     from services.config import WORKER_LEASE_MS
     from workers.foot import FootModel
 
