@@ -4,7 +4,8 @@ Integration tests run against a real Zenoh router: `fefarm router --listen tcp/1
 as a separate process (the real port is read from its READY line).
 
 - `router`        session-scoped router (a `Router`: `.endpoint`, `.proc`, `.info`);
-- `start_router()` a router of one's own (a function), for tests that kill or restart it;
+- `start_router()` a router of one's own (a function), for tests that kill or restart it
+                  (`.restart()`: a new process on the same port, once the old one let it go);
 - `namespace`     a unique namespace per test, so tests sharing the router never see each other;
 - `session`       a client Zenoh session to `router`, closed at teardown;
 - `spawn`         start a fefarm service process and wait for its READY line:
@@ -20,7 +21,9 @@ The whole session computes with one BLAS thread (pytest_configure), as every fef
 from __future__ import annotations
 
 import io
+import socket
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -76,6 +79,27 @@ class Router:
 
     def stop(self) -> None:
         self.supervisor.stop()
+
+    def restart(self, *extra: str) -> Router:
+        """Stop this router and start a new process listening on the same endpoint."""
+        self.stop()
+        host, port = self.endpoint.split("/", 1)[1].rsplit(":", 1)
+        deadline = time.monotonic() + 30
+        while not port_free(host, int(port)):
+            assert time.monotonic() < deadline, f"{self.endpoint} still taken 30 s after stop"
+            time.sleep(0.05)
+        return start_router(self.endpoint, *extra)
+
+
+def port_free(host: str, port: int) -> bool:
+    """Whether a listener could bind host:port now (with SO_REUSEADDR, as the router does)."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+        return True
 
 
 def start_router(listen: str = "tcp/127.0.0.1:0", *extra: str) -> Router:

@@ -239,9 +239,7 @@ def test_router_restart_mid_query_the_workload_continues(
         fut = in_background(run_workload, client, done)
         wait_for(lambda: len(done) >= 1, 60, "the first batch is answered")
         busy_worker(s, namespace, sur.info["id"])
-        router.stop()
-        time.sleep(0.5)
-        router = start_router(endpoint)  # same port, new process
+        router = router.restart()  # same port, new process
         answers = fut.result(timeout=240)
         assert len(answers) == len(WORKLOAD)
         data = assert_consistent(db, client.replica)

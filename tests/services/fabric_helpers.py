@@ -1,12 +1,17 @@
-"""Start the echo service (a real Zenoh client process) and wait for its READY line."""
+"""Start the echo service (a real Zenoh client process) and wait for its READY line; read a
+child's output with a deadline; hold a port that nothing listens on."""
 
+import io
 import json
 import os
+import select
 import signal
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 ECHO = Path(__file__).with_name("echo_service.py")
@@ -31,7 +36,7 @@ class EchoProcess:
             text=True,
             start_new_session=True,
         )
-        line = self.proc.stdout.readline()
+        line = readline(self.proc.stdout, 60)
         if not line.startswith("READY "):
             self.proc.kill()
             raise RuntimeError(f"echo service did not start: {line!r} {self.proc.stderr.read()}")
@@ -80,8 +85,46 @@ def pid_gone(pid: int) -> bool:
         return True
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on (at the time of asking)."""
+def readline(stream, timeout: float):
+    """One line of a child's pipe, or what had come by `timeout` s or by end of file (then with
+    no newline): a child that prints nothing fails the test instead of hanging it.
+
+    Reads the file descriptor itself, a byte at a time, so nothing waits in the stream's
+    buffer where select cannot see it: mix it with read() or communicate(), never with the
+    stream's own readline()."""
+    deadline = time.monotonic() + timeout
+    fd = stream.fileno()
+    line = bytearray()
+    while not line.endswith(b"\n"):
+        left = deadline - time.monotonic()
+        if left <= 0 or not select.select([fd], [], [], left)[0]:
+            break
+        byte = os.read(fd, 1)
+        if not byte:
+            break
+        line += byte
+    return line.decode(errors="replace") if isinstance(stream, io.TextIOBase) else bytes(line)
+
+
+def read_lines_until(stream, lines: list, done, timeout: float) -> bool:
+    """Append the child's lines to `lines` until `done(line)`: True, or False at end of file or
+    after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        line = readline(stream, left)
+        if not line:
+            return False
+        lines.append(line)
+        if done(line):
+            return True
+    return False
+
+
+@contextmanager
+def held_port() -> Iterator[tuple[int, socket.socket]]:
+    """A TCP port on 127.0.0.1, bound and not listening for as long as it is held: a connection
+    to it is refused, and no other process can take it. `sock.close()` hands it over (to a
+    router started right after)."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        yield s.getsockname()[1], s

@@ -5,7 +5,7 @@ import subprocess
 import sys
 
 import pytest
-from fabric_helpers import EchoProcess, free_port
+from fabric_helpers import EchoProcess, held_port
 
 pytestmark = pytest.mark.integration
 
@@ -20,8 +20,9 @@ def fefarm(*args, timeout=30):
 
 
 def test_status_without_a_router_says_so_and_exits_non_zero():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    result = fefarm("status", "--connect", endpoint)
+    with held_port() as (port, _):  # nothing listens there, and nothing can start to
+        endpoint = f"tcp/127.0.0.1:{port}"
+        result = fefarm("status", "--connect", endpoint)
     assert result.returncode == 2
     assert f"fefarm status: no router reachable at {endpoint}" in result.stderr
     assert "Traceback" not in result.stderr

@@ -23,9 +23,7 @@ def test_services_come_back_after_the_router_restarts(namespace):
         with open_session(session_config("client", connect=[endpoint])) as s:
             echo.wait_ready(s)
             assert call(s, keys.worker_solve("w-back"), {"n": 1}, timeout=5).ok
-        router.stop()
-        time.sleep(0.5)
-        router = start_router(endpoint)  # same port, new process
+        router = router.restart()  # same port, new process
         t0 = time.monotonic()
         with open_session(session_config("client", connect=[endpoint])) as s:
             assert wait_until(lambda: alive(s, keys.workers_glob, timeout=1) != [], 20)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 from conftest import start_router
-from fabric_helpers import EchoProcess, wait_until
+from fabric_helpers import EchoProcess, read_lines_until, wait_until
 
 from services.config import load_security, open_session, session_config
 from services.keys import Keys
@@ -287,10 +287,8 @@ private_key = "{certs}/router.key"
     )
     try:
         lines = []
-        for line in proc.stdout:
-            lines.append(line)
-            if line.startswith("READY "):
-                break
+        ready = read_lines_until(proc.stdout, lines, lambda line: line.startswith("READY "), 120)
+        assert ready, "fefarm up did not get ready in 120 s:\n" + "".join(lines)
         info = json.loads(lines[-1][6:])
         assert info["endpoint"].startswith("tls/") and set(info["children"]) == {
             "router",

@@ -1,7 +1,6 @@
 """SIGTERM to a service: the query in hand is finished and answered, then it exits with 0."""
 
 import json
-import select
 import signal
 import subprocess
 import sys
@@ -12,7 +11,7 @@ from contextlib import contextmanager
 
 import pytest
 from conftest import start_router
-from fabric_helpers import ECHO, EchoProcess, free_port, wait_until
+from fabric_helpers import ECHO, EchoProcess, held_port, readline, wait_until
 
 from services.keys import Keys
 from services.liveliness import alive
@@ -57,8 +56,7 @@ def _echo_before_its_router(endpoint: str) -> Iterator[subprocess.Popen]:
         start_new_session=True,
     )
     try:
-        ready, _, _ = select.select([proc.stderr], [], [], 30)
-        line = proc.stderr.readline() if ready else "(nothing on stderr in 30 s)"
+        line = readline(proc.stderr, 30) or "(nothing on stderr in 30 s)"
         assert line.startswith(
             f"worker: waiting for the router: cannot open a Zenoh session with ['{endpoint}']"
         ), line
@@ -71,18 +69,18 @@ def _echo_before_its_router(endpoint: str) -> Iterator[subprocess.Popen]:
 
 def test_sigterm_while_waiting_for_the_router_exits_zero():
     """zenoh.open waiting forever in native code never ran the signal handler: it hung."""
-    with _echo_before_its_router(f"tcp/127.0.0.1:{free_port()}") as proc:
+    with held_port() as (port, _), _echo_before_its_router(f"tcp/127.0.0.1:{port}") as proc:
         time.sleep(1.5)  # inside a later attempt
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(5) == 0
 
 
 def test_a_service_started_before_its_router_joins_when_it_comes():
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with _echo_before_its_router(endpoint) as proc:
-        router = start_router(endpoint)
+    with held_port() as (port, held), _echo_before_its_router(f"tcp/127.0.0.1:{port}") as proc:
+        held.close()  # the router binds it next
+        router = start_router(f"tcp/127.0.0.1:{port}")
         try:
-            line = proc.stdout.readline()  # READY once the router is up
+            line = readline(proc.stdout, 30)  # READY once the router is up
             assert line.startswith("READY ") and json.loads(line[6:])["id"] == "w-early"
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(10) == 0

@@ -7,6 +7,8 @@ import sys
 import threading
 import time
 
+from fabric_helpers import readline
+
 from services.stopping import STEP, StopRequest
 
 # a main thread in a tight wait loop, three threads contending for the GIL: the loop that hung
@@ -53,7 +55,7 @@ def test_sigterm_into_a_tight_wait_loop_always_stops_it():
     hung = 0
     for i in range(30):
         proc = subprocess.Popen([sys.executable, "-c", TIGHT_LOOP], stdout=subprocess.PIPE)
-        assert proc.stdout.readline() == b"up\n"
+        assert readline(proc.stdout, 30) == b"up\n"
         time.sleep(0.01 * (i % 7))
         proc.send_signal(signal.SIGTERM)
         try:

@@ -5,11 +5,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 from conftest import Capture
-from fabric_helpers import pid_gone, wait_until
+from fabric_helpers import pid_gone, read_lines_until, wait_until
 
 from services.supervisor import ChildFailed, ChildSpec, Supervisor
 
@@ -84,11 +83,9 @@ def start_up(*extra):
     )
     lines = []
     try:
-        for line in proc.stdout:
-            lines.append(line)
-            if line.startswith("READY "):
-                return proc, json.loads(line[6:]), lines
-        raise AssertionError("fefarm up did not get ready:\n" + "".join(lines))
+        if read_lines_until(proc.stdout, lines, lambda line: line.startswith("READY "), 60):
+            return proc, json.loads(lines[-1][6:]), lines
+        raise AssertionError("fefarm up did not get ready in 60 s:\n" + "".join(lines))
     except BaseException:
         os.killpg(proc.pid, signal.SIGTERM)  # its children follow (parent-death signal)
         proc.wait()
@@ -97,15 +94,10 @@ def start_up(*extra):
 
 def read_until(proc, lines, text, timeout=20, *, at_start=False):
     """Read `proc`'s output into `lines` until a line contains (or starts with) `text`."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        if line.startswith(text) if at_start else text in line:
-            return True
-    return False
+    def done(line):
+        return line.startswith(text) if at_start else text in line
+
+    return read_lines_until(proc.stdout, lines, done, timeout)
 
 
 def stop_up(proc, timeout):
