@@ -66,6 +66,11 @@ class Farm(Protocol):
 
     def database_size(self) -> int: ...
 
+    def fe_usage(self) -> dict[str, int]:
+        """Of the database points this job added: "points", "unused" (never the nearest point
+        of a hit), "lookahead_points" (solved ahead of a miss), "lookahead_unused"."""
+        ...
+
     def lowest_talus_height(self, theta: np.ndarray) -> np.ndarray:
         """The foot model's envelope: lowest admissible talus height [m] per foot angle."""
         ...
@@ -289,6 +294,7 @@ def run_job(
         wall_time=wall,
     )
     result["envelope_margin"] = final_margin
+    result["fe_usage"] = farm.fe_usage()
     write_json(run / "result.json", result)
     say("done", jump_height=opt.objective)
     return json.loads(json.dumps(result))

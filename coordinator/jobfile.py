@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from coordinator.model import preset_names
+from surrogate.core import MAX_LOOKAHEAD
 from workers import MESH_LEVELS
 
 N_MUSCLES = 8  # muscle groups, left = right
@@ -69,6 +70,10 @@ class SurrogateSpec:
     k_max: int = 20
     statistic: str = "mse"  # what is compared with the tolerances: "mse" or "rmse"
     seed_database: str = ""  # surrogate SQLite file to start from; "" = empty (the paper)
+    # candidate poses ahead of each miss on its path, solved in the same FE round when they
+    # would miss too (surrogate.client): the width of a round, whatever the number of workers
+    lookahead: int = 1
+    lookahead_spacing: float = 0.008  # L1, normalised inputs: twice the guard distance
 
 
 @dataclass(frozen=True)
@@ -196,7 +201,8 @@ def _simulation(d: dict[str, Any]) -> SimulationSpec:
 
 
 def _surrogate(d: dict[str, Any]) -> SurrogateSpec:
-    keys = {"preset", "tol_force", "tol_moment", "k_min", "k_max", "statistic", "seed_database"}
+    keys = {"preset", "tol_force", "tol_moment", "k_min", "k_max", "statistic", "seed_database",
+            "lookahead", "lookahead_spacing"}  # fmt: skip
     _no_unknown(d, keys, "surrogate")
     preset = _string(d, "preset", SurrogateSpec.preset, "surrogate")
     if preset not in SURROGATE_PRESETS:
@@ -215,7 +221,15 @@ def _surrogate(d: dict[str, Any]) -> SurrogateSpec:
     if statistic not in STATISTICS:
         raise JobFileError("surrogate.statistic", f"must be one of {STATISTICS}, got {statistic!r}")
     seed = _string(d, "seed_database", "", "surrogate")
-    return SurrogateSpec(preset, tol_force, tol_moment, k_min, k_max, statistic, seed)
+    lookahead = _integer(d, "lookahead", SurrogateSpec.lookahead, "surrogate")
+    if not 0 <= lookahead <= MAX_LOOKAHEAD:
+        raise JobFileError(
+            "surrogate.lookahead", f"must be in [0, {MAX_LOOKAHEAD}], got {lookahead}"
+        )
+    spacing = _positive(d, "lookahead_spacing", SurrogateSpec.lookahead_spacing, "surrogate")
+    return SurrogateSpec(
+        preset, tol_force, tol_moment, k_min, k_max, statistic, seed, lookahead, spacing
+    )
 
 
 def _sqp(d: dict[str, Any]) -> SQPSpec:

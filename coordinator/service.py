@@ -245,6 +245,9 @@ class ClientFarm:
     def database_size(self) -> int:
         return len(self.client.replica)
 
+    def fe_usage(self) -> dict[str, int]:
+        return self.client.fe_usage()
+
     def database(self) -> tuple[np.ndarray, np.ndarray]:
         rows = np.arange(len(self.client.replica))
         return self.client.replica.poses_at(rows), self.client.replica.values_at(rows)
@@ -259,7 +262,13 @@ def surrogate_farm(session, keys: Keys, spec: JobSpec, dispatcher) -> ClientFarm
     from workers.foot import FootModel
 
     model = FootModel.from_level(spec.model.fe_mesh)
-    client = SurrogateClient(session, keys, in_contact=model.in_contact)
+    client = SurrogateClient(
+        session,
+        keys,
+        in_contact=model.in_contact,
+        lookahead=spec.surrogate.lookahead,
+        lookahead_spacing=spec.surrogate.lookahead_spacing,
+    )
     info, s = client.info, client.info["settings"]
     want = spec.surrogate
     checks = [

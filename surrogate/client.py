@@ -7,8 +7,15 @@ replica lacks, so after each reply the replica equals the service's database. Fo
 answers are therefore those of the in-process `Surrogate` (hits are decided on the same database,
 misses by the service's rounds). With `replica=False` every batch travels.
 
-It satisfies the coordinator's FootLoads protocol: `loads(y[m], theta[m]) -> float64[m, 4]`, and
-counts hits / FE / exact and the poses answered without a round trip (`counters`).
+It satisfies the coordinator's FootLoads protocol: `loads(y[m], theta[m], rates) -> float64[m, 4]`,
+and counts hits / FE / exact and the poses answered without a round trip (`counters`).
+
+Lookahead: with `lookahead` L > 0, a miss travels with L candidate poses ahead of it on its path,
+at 1, 2, ..., L times `lookahead_spacing` (L1 distance in the learner's normalised inputs) along
+its rate, which the service solves in the same round when they would miss too (surrogate.core),
+so the farm's workers solve a path's next points while the first is solved. The candidates are a
+function of the query alone: results do not depend on the number of workers. `fe_usage()` counts
+how many of the points added were ever the nearest point of a hit.
 """
 
 from __future__ import annotations
@@ -45,7 +52,16 @@ class SurrogateClient:
         timeout: float = 3600.0,
         wait_for_service: float = 10.0,
         retry_for: float = 300.0,
+        lookahead: int = 0,
+        lookahead_spacing: float = 0.004,
     ) -> None:
+        if lookahead < 0 or not lookahead_spacing > 0:
+            raise ValueError(
+                f"need lookahead >= 0 and lookahead_spacing > 0, got {lookahead}, "
+                f"{lookahead_spacing}"
+            )
+        self.lookahead = lookahead
+        self.lookahead_spacing = lookahead_spacing
         self._session = session
         self._keys = keys
         self.timeout = timeout
@@ -54,6 +70,9 @@ class SurrogateClient:
         self.replica: LazyLearner | None = None
         self.info: dict[str, Any] = {}
         self._in_contact = in_contact
+        self._start = 0  # points the replica held before this client's first query
+        self._used: set[int] = set()  # points that were the nearest of a hit
+        self._ahead_points: set[int] = set()
         if replica:
             self.info = self._first_call(wait_for_service)
             settings = self.info["settings"]
@@ -62,6 +81,7 @@ class SurrogateClient:
             )
             self.replica = LazyLearner(settings, tuple(tuple(b) for b in self.info["bounds"]))
             self._sync(self.info)
+            self._start = len(self.replica)
             if in_contact is None:
                 from workers.foot import FootModel
 
@@ -105,8 +125,21 @@ class SurrogateClient:
         if len(pts["poses"]):
             self.replica.add(np.asarray(pts["poses"]), np.asarray(pts["values"]))
 
-    def predict(self, poses: np.ndarray) -> tuple[np.ndarray, list[str]]:
-        """values float64[n, 4] and source[n] in {"surrogate", "fe", "exact"}."""
+    def _candidates(self, poses: np.ndarray, rates: np.ndarray) -> np.ndarray:
+        """float64[m, L, 2]: poses moved 1..L spacings along their rates (normalised L1)."""
+        step = self.replica.normalise(rates) - self.replica.normalise(np.zeros(2))
+        length = np.abs(step).sum(axis=1)
+        moving = length > 0
+        direction = np.zeros_like(rates)
+        direction[moving] = rates[moving] / length[moving, None]  # pose per normalised L1 unit
+        reach = self.lookahead_spacing * np.arange(1, self.lookahead + 1)
+        return poses[:, None, :] + reach[None, :, None] * direction[:, None, :]
+
+    def predict(
+        self, poses: np.ndarray, rates: np.ndarray | None = None
+    ) -> tuple[np.ndarray, list[str]]:
+        """values float64[n, 4] and source[n] in {"surrogate", "fe", "exact"}; rates float64[n, 2]
+        (d talus_height/dt, d foot_angle/dt) let a miss bring its lookahead candidates."""
         poses = np.ascontiguousarray(poses, dtype=float).reshape(-1, 2)
         n = len(poses)
         values = np.zeros((n, 4))
@@ -122,14 +155,22 @@ class SurrogateClient:
             pred = self.replica.predict(poses[contact])
             hit = contact[~pred.need_fe]
             values[hit] = pred.values[~pred.need_fe]
+            self._used.update(pred.nearest[~pred.need_fe].tolist())
             for i in hit:
                 source[i] = "surrogate"
             miss = contact[pred.need_fe]
             self.counters.local += n - len(miss)
             if len(miss):
-                reply = self._call({"poses": poses[miss], "known": len(self.replica)})
+                body = {"poses": poses[miss], "known": len(self.replica)}
+                if self.lookahead and rates is not None:
+                    body["ahead"] = self._candidates(
+                        poses[miss], np.asarray(rates, dtype=float).reshape(-1, 2)[miss]
+                    )
+                reply = self._call(body)
                 self._sync(reply)
                 values[miss] = np.asarray(reply["values"])
+                self._ahead_points.update(np.asarray(reply["ahead_points"]).tolist())
+                self._used.update(int(i) for i in np.asarray(reply["nearest"]) if i >= 0)
                 for i, s in zip(miss, reply["source"], strict=True):
                     source[i] = s
         c = self.counters
@@ -138,6 +179,19 @@ class SurrogateClient:
         c.exact += source.count("exact")
         return values, source
 
-    def loads(self, y: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """FootLoads: y, theta float64[m] -> float64[m, 4] (OUTPUTS order)."""
-        return self.predict(np.column_stack([np.ravel(y), np.ravel(theta)]))[0]
+    def loads(
+        self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
+    ) -> np.ndarray:
+        """FootLoads: y, theta float64[m] (rates float64[m, 2]) -> float64[m, 4] (OUTPUTS)."""
+        return self.predict(np.column_stack([np.ravel(y), np.ravel(theta)]), rates)[0]
+
+    def fe_usage(self) -> dict[str, int]:
+        """Of the points added since this client started: how many, how many were lookahead
+        solves, and how many of each were never the nearest point of a hit (wasted)."""
+        added = set(range(self._start, len(self.replica))) if self.replica is not None else set()
+        return {
+            "points": len(added),
+            "unused": len(added - self._used),
+            "lookahead_points": len(self._ahead_points),
+            "lookahead_unused": len(self._ahead_points - self._used),
+        }

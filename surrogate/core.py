@@ -16,6 +16,15 @@ are solved together (in parallel by whoever runs `solve`), inserted in round ord
 are predicted again, so a batch of 33 near-identical misses (lock-step simulations of one SQP
 gradient) costs one solve, not 33. Round composition depends only on the query and the database,
 never on how many workers exist or when they finish: results are identical with 1 or 100 workers.
+
+Lookahead. A lock-step batch misses as one cluster, so a round would hold one solve while the
+other workers idle. A query may therefore carry, for each pose, candidate poses ahead of it on its
+path (`ahead[n, L, 2]`, e.g. the pose moved along its rate); a round then also solves, after its
+chosen misses, each chosen miss's candidates that are in contact, admissible (`admissible`: inside
+the FE model's envelope), more than `separation` from every pose of the round, and that the
+database before the round could not answer. They join the database in round order like the
+misses; one that fails to solve is dropped, since no answer depends on it. Which candidates are
+solved is again a function of the query and the database alone.
 """
 
 from __future__ import annotations
@@ -27,6 +36,8 @@ import numpy as np
 
 from surrogate.lazy import LazyLearner
 from surrogate.store import PointRecord, PointTable
+
+MAX_LOOKAHEAD = 64  # lookahead candidates per pose a query may carry
 
 
 @dataclass(frozen=True)
@@ -71,6 +82,8 @@ class QueryResult:
     loo_mse: np.ndarray  # float64[n, 4]: estimate at the decision (0 for exact, inf: no fit)
     new_points: range  # learner indices of the points this query added
     rounds: int
+    nearest: np.ndarray  # int64[n]: a hit's nearest stored point at its decision, else -1
+    ahead_points: np.ndarray  # int64[a]: learner indices of the lookahead points it added
 
 
 @dataclass
@@ -83,6 +96,8 @@ class Counters:
     reused: int = 0  # misses answered by an identical stored pose
     solves: int = 0
     rounds: int = 0
+    ahead_solves: int = 0  # lookahead poses solved (included in solves)
+    ahead_failed: int = 0  # lookahead solves that failed and were dropped
 
 
 class Surrogate:
@@ -96,6 +111,7 @@ class Surrogate:
         round_size: int | None = 8,
         separation: float = 0.005,
         warm_radius: float = 0.02,
+        admissible: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
         if round_size is not None and round_size < 1:
             raise ValueError(f"round_size must be >= 1 or None, got {round_size}")
@@ -105,6 +121,7 @@ class Surrogate:
         self.round_size = round_size
         self.separation = separation
         self.warm_radius = warm_radius
+        self.admissible = admissible  # poses [m, 2] -> bool[m]; None: every pose
         self.counters = Counters()
         self._row_of: dict[bytes, int] = {}  # exact stored pose -> its row (first stored)
 
@@ -122,11 +139,19 @@ class Surrogate:
             return None
         return self.table.state(nearest)
 
-    def query(self, poses: np.ndarray, solve: Solve) -> QueryResult:
+    def query(
+        self, poses: np.ndarray, solve: Solve, ahead: np.ndarray | None = None
+    ) -> QueryResult:
         poses = np.asarray(poses, dtype=float).reshape(-1, 2)
         if not np.isfinite(poses).all():
             raise ValueError("poses must be finite (NaN or inf in talus_height or foot_angle)")
         n = len(poses)
+        if ahead is not None:
+            ahead = np.asarray(ahead, dtype=float)
+            if ahead.ndim != 3 or ahead.shape[0] != n or ahead.shape[2] != 2:
+                raise ValueError(f"ahead must be float64[{n}, L, 2], got shape {ahead.shape}")
+            if not np.isfinite(ahead).all():
+                raise ValueError("ahead poses must be finite")
         start = len(self.learner)
         # Equal poses (both feet of a symmetric jump) are answered once, in first-seen order, so
         # copies always get the same answer (and cost one neighbour search, not two).
@@ -134,9 +159,12 @@ class Surrogate:
         order = np.argsort(first)
         rank = np.empty_like(order)
         rank[order] = np.arange(len(order))
-        values, loo, source, rounds = self._query_distinct(poses[first[order]], solve)
+        distinct = first[order]
+        values, loo, source, nearest, rounds, added = self._query_distinct(
+            poses[distinct], solve, None if ahead is None else ahead[distinct]
+        )
         rows = rank[inverse.reshape(-1)]
-        values, loo, source = values[rows], loo[rows], source[rows]
+        values, loo, source, nearest = values[rows], loo[rows], source[rows], nearest[rows]
         c = self.counters
         c.queries += 1
         c.poses += n
@@ -144,13 +172,23 @@ class Surrogate:
         c.exact += int((source == "exact").sum())
         c.hits += int((source == "surrogate").sum())
         c.fe += int((source == "fe").sum())
-        return QueryResult(values, source.tolist(), loo, range(start, len(self.learner)), rounds)
+        return QueryResult(
+            values,
+            source.tolist(),
+            loo,
+            range(start, len(self.learner)),
+            rounds,
+            nearest,
+            np.asarray(added, dtype=np.int64),
+        )
 
-    def _query_distinct(self, poses: np.ndarray, solve: Solve):
+    def _query_distinct(self, poses: np.ndarray, solve: Solve, ahead: np.ndarray | None):
         n = len(poses)
         values = np.zeros((n, 4))
         loo = np.zeros((n, 4))
         source = np.full(n, "exact", dtype="<U9")
+        nearest = np.full(n, -1, dtype=np.int64)
+        added: list[int] = []  # learner indices of lookahead points
         contact = np.flatnonzero(np.asarray(self.in_contact(poses), dtype=bool).reshape(n))
         pending = contact
         rounds = 0
@@ -159,6 +197,7 @@ class Surrogate:
             hit = pending[~pred.need_fe]
             values[hit] = pred.values[~pred.need_fe]
             loo[hit] = pred.loo_mse[~pred.need_fe]
+            nearest[hit] = pred.nearest[~pred.need_fe]
             source[hit] = "surrogate"
             if not rounds:
                 loo[pending] = pred.loo_mse
@@ -167,9 +206,10 @@ class Surrogate:
                 break
             rounds += 1
             chosen = self._round(miss, poses)
-            self._solve_round(chosen, poses, solve, values, source)
+            extra = self._ahead(chosen, poses, ahead)
+            added += self._solve_round(chosen, poses, solve, values, source, extra)
             pending = np.setdiff1d(miss, chosen, assume_unique=True)
-        return values, loo, source, rounds
+        return values, loo, source, nearest, rounds, added
 
     def _reuse_identical(self, miss, poses, values, source) -> np.ndarray:
         """Misses at exactly a stored pose take its FE values: solving again would repeat it.
@@ -198,49 +238,78 @@ class Surrogate:
                 chosen.append(j)
         return miss[chosen]
 
-    def _solve_round(self, chosen, poses, solve: Solve, values, source) -> None:
-        nearest = self.learner.nearest(poses[chosen])
-        near = np.zeros(len(chosen), dtype=bool)
+    def _ahead(self, chosen: np.ndarray, poses: np.ndarray, ahead: np.ndarray | None) -> np.ndarray:
+        """float64[e, 2]: the lookahead poses this round solves besides `chosen` (class doc)."""
+        if ahead is None or not ahead.shape[1]:
+            return np.empty((0, 2))
+        cand = ahead[chosen].reshape(-1, 2)  # each chosen miss's candidates, in path order
+        ok = np.asarray(self.in_contact(cand), dtype=bool).reshape(len(cand))
+        if self.admissible is not None:
+            ok &= np.asarray(self.admissible(cand), dtype=bool).reshape(len(cand))
+        if ok.any() and len(self.learner):
+            ok[ok] = self.learner.predict(cand[ok]).need_fe
+        taken = list(self.learner.normalise(poses[chosen]))
+        extra = []
+        for c, u in zip(cand[ok], self.learner.normalise(cand[ok]), strict=True):
+            if np.abs(np.asarray(taken) - u).sum(axis=1).min() > self.separation:
+                taken.append(u)
+                extra.append(c)
+        return np.asarray(extra, dtype=float).reshape(-1, 2)
+
+    def _solve_round(self, chosen, poses, solve: Solve, values, source, extra) -> list[int]:
+        """Solve the chosen misses and the lookahead poses `extra` together; insert every result
+        in job order; return the learner indices of the lookahead points added."""
+        targets = np.concatenate([poses[chosen], extra])
+        nearest = self.learner.nearest(targets)
+        near = np.zeros(len(targets), dtype=bool)
         if len(self.learner):
-            gap = self.learner.normalise(poses[chosen]) - self.learner.normalise(
+            gap = self.learner.normalise(targets) - self.learner.normalise(
                 self.learner.poses_at(nearest)
             )
             near = np.abs(gap).sum(axis=1) <= self.warm_radius
         jobs = [
             FEJob(
-                (float(poses[i, 0]), float(poses[i, 1])),
+                (float(p[0]), float(p[1])),
                 self.warm_start(int(nearest[j])) if near[j] else None,
             )
-            for j, i in enumerate(chosen)
+            for j, p in enumerate(targets)
         ]
         results = list(solve(jobs))
         if len(results) != len(jobs):
             raise RuntimeError(f"solve returned {len(results)} results for {len(jobs)} jobs")
-        self.counters.solves += len(jobs)
-        done = [(i, r) for i, r in zip(chosen, results, strict=True) if isinstance(r, FEResult)]
+        c = self.counters
+        c.solves += len(jobs)
+        c.ahead_solves += len(extra)
+        is_miss = np.arange(len(jobs)) < len(chosen)
+        done = [j for j, r in enumerate(results) if isinstance(r, FEResult)]
+        c.ahead_failed += sum(1 for j, r in enumerate(results) if not is_miss[j] and j not in done)
+        added: list[int] = []
         if done:
             records = [
                 PointRecord(
-                    tuple(poses[i]),
-                    tuple(r.values),
-                    r.seconds,
-                    r.newton_iterations,
-                    r.worker,
-                    r.state,
+                    tuple(targets[j]),
+                    tuple(results[j].values),
+                    results[j].seconds,
+                    results[j].newton_iterations,
+                    results[j].worker,
+                    results[j].state,
                 )
-                for i, r in done
+                for j in done
             ]
             if self.table is not None:
                 self.table.insert(records)  # committed before anyone sees the answer
+            start = len(self.learner)
             self.learner.add(
                 np.array([p.pose for p in records]), np.array([p.values for p in records])
             )
-            rows = [i for i, _ in done]
-            values[rows] = [r.values for _, r in done]
+            added = [start + r for r, j in enumerate(done) if not is_miss[j]]
+            rows = [chosen[j] for j in done if is_miss[j]]
+            values[rows] = [results[j].values for j in done if is_miss[j]]
             source[rows] = "fe"
-        failed = [r for r in results if not isinstance(r, FEResult)]
+        failed = [r for j, r in enumerate(results) if is_miss[j] and not isinstance(r, FEResult)]
         if failed:
             raise failed[0]
+        return added
 
 
 def _key(pose: np.ndarray) -> bytes:

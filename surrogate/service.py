@@ -2,9 +2,12 @@
 
 Queryable `fefarm/<ns>/surrogate/query`:
   request  {"poses": float64[n, 2] (talus_height m, foot_angle rad), "known": int (optional),
+            "ahead": float64[n, L, 2] (optional: lookahead candidates per pose, surrogate.core),
             "info": bool (optional: add fingerprint, mesh, bounds and settings to the reply)}
   reply    {"values": float64[n, 4], "source": [str], "loo_mse": float64[n, 4] (-1: no fit),
-            "n_points": int, "points": {"start", "poses", "values"}}
+            "nearest": int64[n] (a hit's nearest point, else -1), "ahead_points": int64[a]
+            (indices of the lookahead points this query added), "n_points": int,
+            "points": {"start", "poses", "values"}}
 `points` holds the database from index `known` on, and comes only when `known` is sent;
 `known` is how many points the caller's read replica holds, so a
 replica is exactly the service's database after every reply (deterministic for one job). A request
@@ -19,6 +22,7 @@ idle/busy, queue length, settings.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 import threading
 from dataclasses import asdict
@@ -62,21 +66,10 @@ class SurrogateService:
         self._lock = threading.Lock()
 
     def check_poses(self, poses: np.ndarray) -> None:
-        """Raise the model's PoseOutsideEnvelope naming the first pose outside its envelope.
-
-        A vectorised filter (ranges, and heel/ball indentation against the envelope's knots)
-        finds suspects; the model's own check_pose has the final word and writes the message."""
-        if not len(poses):
-            return
-        env = self.model.envelope
-        (ylo, yhi), (tlo, thi) = env["talus_height"], env["foot_angle"]
-        y, theta = poses[:, 0], poses[:, 1]
-        suspect = ~((y > ylo) & (y <= yhi) & (theta >= tlo) & (theta <= thi))
-        deepest = np.interp(theta, *env["max_indentation"])
-        suspect |= self.model.indentation(poses, toes=False) > deepest
-        for i in np.flatnonzero(suspect):
+        """Raise the model's PoseOutsideEnvelope naming the first pose outside its envelope."""
+        for i in _suspects(self.model, poses):
             try:
-                self.model.check_pose(float(y[i]), float(theta[i]))
+                self.model.check_pose(float(poses[i, 0]), float(poses[i, 1]))
             except Exception as exc:
                 raise type(exc)(f"pose {i}: {exc}") from None
 
@@ -93,14 +86,20 @@ class SurrogateService:
         }
 
     def query(self, body: dict[str, Any], ctx=None) -> dict[str, Any]:
-        from services.codec import array, field
+        from services.codec import SchemaError, array, field
+        from surrogate.core import MAX_LOOKAHEAD
 
         poses = field(body, "poses", array, shape=(None, 2), finite=True, max_rows=MAX_BATCH)
         known = field(body, "known", int, default=None, lo=0)
         want_info = field(body, "info", bool, default=False)
+        ahead = field(body, "ahead", array, default=None, shape=(len(poses), None, 2),
+                      finite=True, max_rows=MAX_BATCH)  # fmt: skip
+        if ahead is not None and ahead.shape[1] > MAX_LOOKAHEAD:
+            raise SchemaError(f"field 'ahead': at most {MAX_LOOKAHEAD} candidates per pose, "
+                              f"got {ahead.shape[1]}")  # fmt: skip
         self.check_poses(poses)
         with self._lock:
-            result = self.surrogate.query(poses, self.dispatcher.solve)
+            result = self.surrogate.query(poses, self.dispatcher.solve, ahead)
             learner = self.surrogate.learner
             n_points = len(learner)
             new = result.new_points
@@ -116,6 +115,8 @@ class SurrogateService:
                 "values": result.values,
                 "source": result.source,
                 "loo_mse": np.where(np.isinf(result.loo_mse), -1.0, result.loo_mse),
+                "nearest": result.nearest,
+                "ahead_points": result.ahead_points,
                 "n_points": n_points,
             }
             if want_info:
@@ -141,10 +142,36 @@ class SurrogateService:
             "fe": c.fe,
             "exact": c.exact,
             "solves": c.solves,
+            "ahead_solves": c.ahead_solves,
+            "ahead_failed": c.ahead_failed,
             "rounds": c.rounds,
             "hit_rate": round(c.hits / contact, 4) if contact else None,
             **self.dispatcher.status(),
         }
+
+
+def _suspects(model, poses: np.ndarray) -> np.ndarray:
+    """Indices of the poses a vectorised filter (ranges, and heel/ball indentation against the
+    envelope's knots) cannot clear; the model's check_pose has the final word."""
+    env = model.envelope
+    (ylo, yhi), (tlo, thi) = env["talus_height"], env["foot_angle"]
+    y, theta = poses[:, 0], poses[:, 1]
+    suspect = ~((y > ylo) & (y <= yhi) & (theta >= tlo) & (theta <= thi))
+    deepest = np.interp(theta, *env["max_indentation"])
+    suspect |= model.indentation(poses, toes=False) > deepest
+    return np.flatnonzero(suspect)
+
+
+def inside_envelope(model, poses: np.ndarray) -> np.ndarray:
+    """bool[m]: whether the FE model can be asked for each pose (lookahead candidates outside
+    its envelope are skipped, not refused)."""
+    ok = np.ones(len(poses), dtype=bool)
+    for i in _suspects(model, poses):
+        try:
+            model.check_pose(float(poses[i, 0]), float(poses[i, 1]))
+        except Exception:
+            ok[i] = False
+    return ok
 
 
 class _Publisher:
@@ -188,6 +215,7 @@ def cmd_surrogate(args: argparse.Namespace) -> int:
         round_size=args.round_size,
         separation=args.separation,
         warm_radius=args.warm_radius,
+        admissible=functools.partial(inside_envelope, model),
     )
     with Service(args, role="surrogate") as svc:
         dispatcher = Dispatcher(

@@ -45,6 +45,10 @@ class AnalyticFarm:
     def database_size(self):
         return len(self.points)
 
+    def fe_usage(self):
+        n = len(self.points)
+        return {"points": n, "unused": 0, "lookahead_points": 0, "lookahead_unused": 0}
+
     def lowest_talus_height(self, theta):
         return np.full(np.shape(theta), 0.04)  # below anything the analytic jump reaches
 

@@ -106,6 +106,15 @@ def test_misses_hits_restart_and_bad_input(spawn, session, namespace, tmp_path) 
     # malformed and outside the envelope -> typed error replies, service alive
     bad = call(session, Keys(namespace).surrogate_query, {"poses": [[np.nan, 0.0]]}, timeout=10)
     assert bad.status == "error" and bad.error == "SchemaError" and "non-finite" in bad.message
+    one = np.array([pose(0.0, 0.005)])
+    for ahead, says in (
+        (np.zeros((2, 1, 2)), "'ahead'"),  # not one row of candidates per pose
+        (np.full((1, 1, 2), np.nan), "non-finite"),
+        (np.zeros((1, 65, 2)), "at most 64"),
+    ):
+        bad = call(session, Keys(namespace).surrogate_query, {"poses": one, "ahead": ahead},
+                   timeout=10)  # fmt: skip
+        assert bad.status == "error" and bad.error == "SchemaError" and says in bad.message
     deep = query(session, namespace, np.array([pose(0.0, 0.03)]))
     assert deep.status == "error" and deep.error == "PoseOutsideEnvelope"
     assert "pose 0" in deep.message

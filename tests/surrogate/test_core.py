@@ -243,3 +243,84 @@ def test_duplicate_poses_get_the_answer_of_each_copy() -> None:
         np.testing.assert_array_equal(ra.values[1::2], rb.values)
         assert ra.source[::2] == rb.source == ra.source[1::2]
     assert a.counters.poses == 2 * b.counters.poses and a.counters.solves == b.counters.solves
+
+
+def ahead_of(path: np.ndarray, lookahead: int, spacing: float = 0.006) -> np.ndarray:
+    """Lookahead candidates [steps, n, L, 2]: each pose moved 1..L spacings (normalised L1)
+    along its finite-difference rate, as surrogate.client builds them from the dynamics."""
+    rate = np.gradient(path, axis=0)
+    scale = 1.0 / np.diff(np.asarray(BOUNDS), axis=1).ravel()
+    step = np.abs(rate * scale).sum(axis=-1, keepdims=True)
+    direction = np.divide(rate, step, out=np.zeros_like(rate), where=step > 0)
+    reach = spacing * np.arange(1, lookahead + 1)
+    return path[..., None, :] + reach[:, None] * direction[..., None, :]
+
+
+def run_ahead(sur: Surrogate, path: np.ndarray, runner, lookahead: int):
+    ahead = ahead_of(path, lookahead)
+    results = [sur.query(poses, runner, ahead[i]) for i, poses in enumerate(path)]
+    return np.array([r.values for r in results]), results
+
+
+def test_lookahead_fills_rounds_and_saves_rounds():
+    """Lock-step simulations miss as one cluster; lookahead solves that many more poses per
+    round along the path, so the same path needs fewer rounds, and most lookahead points serve
+    a later hit as its nearest point."""
+    path = trajectories(1, 400, seed=3).repeat(4, axis=1)  # 4 sims in lock step
+    path[:, 1:] += 1e-7 * np.arange(1, 4)[:, None]  # the finite-difference perturbations
+    rounds, solves = {}, {}
+    for lookahead in (0, 1):
+        sur = Surrogate(LazyLearner(LazySettings.guarded(), BOUNDS), in_contact)
+        _, results = run_ahead(sur, path, Counting(), lookahead)
+        rounds[lookahead] = sum(r.rounds for r in results)
+        solves[lookahead] = sur.counters.solves
+        if lookahead:
+            added = np.concatenate([r.ahead_points for r in results])
+            assert sur.counters.ahead_solves == len(added) > 0.3 * rounds[1]
+            used = {int(i) for r in results for i in r.nearest if i >= 0}
+            assert len(set(added.tolist()) - used) < 0.4 * len(added)
+    assert rounds[1] < 0.6 * rounds[0] and solves[1] < 1.1 * solves[0]
+
+
+def test_lookahead_same_answers_for_any_worker_count_and_skips_what_it_must():
+    """Round composition, lookahead included, is a function of the query and the database: 1 and
+    8 threads give identical answers and databases. Candidates outside `admissible`, off the
+    ground, or that the database already answers are not solved; a failed lookahead solve is
+    dropped without failing the query."""
+    path = trajectories(3, 300, seed=5)
+    outs = []
+    for threads in (1, 8):
+        sur = Surrogate(
+            LazyLearner(LazySettings.guarded(), BOUNDS),
+            in_contact,
+            admissible=lambda p: p[:, 1] < 0.05,  # a made-up envelope edge in foot_angle
+        )
+        runner = Counting(threads)
+        values, _ = run_ahead(sur, path, runner, 4)
+        outs.append((values, sur.learner.poses, sur.learner.values))
+        solved = np.array([j.pose for j in runner.jobs])
+        ahead = np.asarray(sur.learner.poses_at(np.arange(len(sur.learner))))
+        assert len(solved) == len(ahead)  # every solve became a point (none failed here)
+    for a, b in zip(outs[0], outs[1], strict=True):
+        np.testing.assert_array_equal(a, b)
+
+    # inadmissible candidates are never solved; misses themselves always are
+    sur = Surrogate(
+        LazyLearner(LazySettings.guarded(), BOUNDS), in_contact, admissible=lambda p: p[:, 0] > 9
+    )
+    runner = Counting()
+    _, results = run_ahead(sur, path, runner, 4)
+    asked = {tuple(p) for p in path.reshape(-1, 2)}
+    assert sur.counters.ahead_solves == 0 and all(j.pose in asked for j in runner.jobs)
+
+    # a failing lookahead solve (negative talus height in Counting) is dropped
+    sur = Surrogate(LazyLearner(LazySettings.guarded(), BOUNDS), lambda p: np.ones(len(p), bool))
+    poses = np.array([[0.07, 0.0]])
+    ahead = np.array([[[0.07, 0.0], [-0.01, 0.0], [0.071, 0.01]]])
+    r = sur.query(poses, Counting(), ahead)
+    assert r.source == ["fe"] and len(r.ahead_points) == 1  # [0.07, 0] is the miss itself
+    assert sur.counters.ahead_failed == 1
+    np.testing.assert_array_equal(sur.learner.poses, [[0.07, 0.0], [0.071, 0.01]])
+
+    with pytest.raises(ValueError, match="ahead must be"):
+        sur.query(poses, Counting(), ahead[0])
