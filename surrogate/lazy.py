@@ -12,8 +12,7 @@ shared/reference/surrogate.md). For a query q:
    (coordinator.foot.EnvelopeClamp) puts many points and queries exactly on such lines, where
    every query used to need FE. A query off the line keeps MSE inf: the slope across is unknown;
 3. its leave-one-out error by PRESS, MSE_LOO(k) = (1/k) sum_i ((y_i - z_i'theta_k)/(1 - h_ii))^2,
-   with the same prefix-sum normal equations for every k (closed-form 3x3 inverse), vectorised
-   over queries x k x outputs;
+   with the same prefix-sum normal equations for every k (closed-form 3x3 inverse);
 4. per output the k of least MSE_LOO (ties -> the smaller k), prediction = that plane at q;
 5. FE is needed where MSE_LOO (or its root) of force or moment exceeds its tolerance, where fewer
    than k_min points exist, or (optional guards, off in the paper preset) where the nearest point
@@ -33,6 +32,11 @@ k_max neighbours reuse the cached fit, bit for bit identical to refitting. The c
 whether the query lies on the set's line (which is itself a function of the set). With a ridge
 term the shift matters, so ridge fits are centred on q (as the toolbox does) and never cached;
 the ridge keeps collinear sets regular, so ridge fits are not made along lines.
+
+The arithmetic is compiled (surrogate.kernel): a predict is one call that finds the neighbours,
+looks the sets up in the fit cache, fits the new ones and applies the guards, for every model
+(linear, quadratic, ridge). tests/surrogate/lazy_reference.py keeps the vectorised numpy
+implementation of the same algorithm as an independent reference.
 """
 
 from __future__ import annotations
@@ -42,12 +46,13 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from surrogate import kernel
 from surrogate.index import NeighbourIndex
 
 N_OUTPUTS = 4  # force, moment, peak_pressure, peak_von_mises (architecture.md OUTPUTS order)
 GATED = (0, 1)  # outputs whose error estimate decides FE: force and moment
-_MAX_CACHE = 200_000
-LINE_TOLERANCE = 1e-6  # a query is on its neighbours' line within this x their extent along it
+_MAX_CACHE = 200_000  # fits kept; a batch that would exceed it starts the cache afresh
+LINE_TOLERANCE = kernel.LINE_TOLERANCE  # on the line: within this x the points' extent along it
 
 
 @dataclass(frozen=True)
@@ -119,48 +124,6 @@ class FitStats:
     reused: int = 0
 
 
-def _regressors(dx: np.ndarray, model: str) -> np.ndarray:
-    """z = [1, dx, dy] (+ dx^2, dx dy, dy^2 for quadratic) for offsets dx[..., 2]."""
-    ones = np.ones(dx.shape[:-1] + (1,))
-    if model == "linear":
-        return np.concatenate([ones, dx], axis=-1)
-    a, b = dx[..., :1], dx[..., 1:]
-    return np.concatenate([ones, dx, a * a, a * b, b * b], axis=-1)
-
-
-def _inverse(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of symmetric matrices a[..., p, p] and a mask of the (near) singular ones."""
-    p = a.shape[-1]
-    diag = np.prod(np.diagonal(a, axis1=-2, axis2=-1), axis=-1)
-    if p == 3:
-        c00 = a[..., 1, 1] * a[..., 2, 2] - a[..., 1, 2] * a[..., 2, 1]
-        c01 = a[..., 1, 2] * a[..., 2, 0] - a[..., 1, 0] * a[..., 2, 2]
-        c02 = a[..., 1, 0] * a[..., 2, 1] - a[..., 1, 1] * a[..., 2, 0]
-        c11 = a[..., 0, 0] * a[..., 2, 2] - a[..., 0, 2] * a[..., 2, 0]
-        c12 = a[..., 0, 1] * a[..., 2, 0] - a[..., 0, 0] * a[..., 2, 1]
-        c22 = a[..., 0, 0] * a[..., 1, 1] - a[..., 0, 1] * a[..., 1, 0]
-        det = a[..., 0, 0] * c00 + a[..., 0, 1] * c01 + a[..., 0, 2] * c02
-        # det relative to the diagonal product is scale-free: ~0 means collinear neighbours.
-        singular = ~(det > 1e-12 * diag)
-        safe = np.where(singular, 1.0, det)
-        inv = (
-            np.stack(
-                [
-                    np.stack([c00, c01, c02], -1),
-                    np.stack([c01, c11, c12], -1),
-                    np.stack([c02, c12, c22], -1),
-                ],
-                -2,
-            )
-            / safe[..., None, None]
-        )
-        return inv, singular
-    det = np.linalg.det(a)
-    singular = ~(det > 1e-12 * diag)
-    eye = np.broadcast_to(np.eye(p), a.shape)
-    return np.linalg.inv(np.where(singular[..., None, None], eye, a)), singular
-
-
 class Fit(NamedTuple):
     """Winning local models of n neighbour sets, per output."""
 
@@ -168,7 +131,8 @@ class Fit(NamedTuple):
     mse: np.ndarray  # float64[n, 4]: MSE_LOO
     k: np.ndarray  # int64[n, 4]
     # float64[n, 4, p, p]: (Z'Z + ridge I)^-1 of the winning k; for a fit along a line
-    # T'(R'R)^-1 T (R = Z T', see _line_inverse), so z' inverse z = r'(R'R)^-1 r on the line
+    # T'(R'R)^-1 T (R = Z T', T z = [1, s] (+ s^2): the regressors along it), so
+    # z' inverse z = r'(R'R)^-1 r on the line
     inverse: np.ndarray
 
 
@@ -176,66 +140,20 @@ def shared_line(x: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Unit direction float64[n, 2] of the line on which the points x[n, k, 2] and the query
     q[n, 2] all lie, 0 where they do not (or the points coincide).
 
-    "On" means within LINE_TOLERANCE times the points' extent along the line. That is the
-    resolution of `_inverse`'s singular test (det <= 1e-12 * diag flags perpendicular spreads
-    up to ~1e-6 of the spread along), so the query is as much on the line as the flagged points
-    are, and the cross slope it leaves unknown moves a prediction by at most 1e-6 * extent
-    times that slope. The clamp's points lie on their line to round-off, ~1e-16.
+    "On" means within LINE_TOLERANCE times the points' extent along the line (their principal
+    axis). That is the resolution of the singular test of the fits (det <= 1e-12 * diag flags
+    perpendicular spreads up to ~1e-6 of the spread along), so the query is as much on the line
+    as the flagged points are, and the cross slope it leaves unknown moves a prediction by at
+    most 1e-6 * extent times that slope. The clamp's points lie on their line to round-off.
     """
-    centre = x.mean(axis=1)
-    d = x - centre[:, None]
-    cov = np.einsum("nki,nkj->nij", d, d)
-    phi = 0.5 * np.arctan2(2.0 * cov[:, 0, 1], cov[:, 0, 0] - cov[:, 1, 1])  # principal axis
-    along = np.stack([np.cos(phi), np.sin(phi)], axis=-1)
-    normal = np.stack([-along[:, 1], along[:, 0]], axis=-1)
-    s = np.einsum("nki,ni->nk", d, along)
-    reach = LINE_TOLERANCE * (s.max(axis=1) - s.min(axis=1))
-    off = np.abs(np.einsum("nki,ni->nk", d, normal)).max(axis=1)
-    off_q = np.abs(np.einsum("ni,ni->n", q - centre, normal))
-    on = (reach > 0) & (off <= reach) & (off_q <= reach)
-    return np.where(on[:, None], along, 0.0)
-
-
-def _reduction(along: np.ndarray, model: str) -> np.ndarray:
-    """T[n, r, p] with T z = [1, s] (+ s^2 for quadratic), s = along . dx the offset along."""
-    u, v = along[:, 0], along[:, 1]
-    one, zero = np.ones_like(u), np.zeros_like(u)
-    if model == "linear":
-        rows = [[one, zero, zero], [zero, u, v]]
-    else:
-        rows = [
-            [one, zero, zero, zero, zero, zero],
-            [zero, u, v, zero, zero, zero],
-            [zero, zero, zero, u * u, 2.0 * u * v, v * v],
-        ]
-    return np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
-
-
-def _line_inverse(
-    a: np.ndarray, inv: np.ndarray, singular: np.ndarray, along: np.ndarray, model: str
-) -> tuple[np.ndarray, np.ndarray]:
-    """inv and singular of a[n, K, p, p] with the fits of collinear neighbours on the query's
-    line (along[n, 2] != 0) replaced by the model along that line.
-
-    R'R = T (Z'Z) T' is the normal matrix of the regressors along the line, r = T z. Storing
-    T'(R'R)^-1 T in place of (Z'Z)^-1 makes theta, fitted values, leverages and PRESS downstream
-    those of the reduced model, unchanged code; for a line through the centre it is the
-    pseudo-inverse (Z'Z)^+ of the linear model.
-    """
-    # Collinear = the plane's 3x3 block singular; for quadratic a singular 6x6 alone may also
-    # be points on a conic (two parallel lines), where a model along one line is wrong.
-    collinear = singular if model == "linear" else _inverse(a[..., :3, :3])[1]
-    line = collinear & along.any(axis=-1)[:, None]  # [n, K]
-    if not line.any():
-        return inv, singular
-    t = _reduction(along, model)[:, None]  # [n, 1, r, p]
-    t = np.broadcast_to(t, a.shape[:2] + t.shape[2:])[line]  # [L, r, p]
-    tt = t.transpose(0, 2, 1)
-    b_inv, b_singular = _inverse(t @ a[line] @ tt)
-    inv, singular = inv.copy(), singular.copy()
-    inv[line] = tt @ b_inv @ t
-    singular[line] = b_singular
-    return inv, singular
+    x = np.ascontiguousarray(x, dtype=float)
+    q = np.ascontiguousarray(q, dtype=float)
+    out = np.zeros((len(x), 2))
+    for i in range(len(x)):
+        u, v, on = kernel.shared_line(x[i], x.shape[1], q[i])
+        if on:
+            out[i] = u, v
+    return out
 
 
 def fit_neighbourhoods(
@@ -245,7 +163,8 @@ def fit_neighbourhoods(
     settings: LazySettings,
     along: np.ndarray | None = None,
 ) -> Fit:
-    """Local fits of n ordered neighbour sets, every k in [k_min, m] at once.
+    """Local fits of n ordered neighbour sets, every k in [k_min, m] at once, by the kernel
+    predict uses.
 
     x float64[n, m, 2] neighbour inputs (normalised), y float64[n, m, 4] their outputs,
     ref float64[n, 2] the centre of the regressors. Returns per set and output the coefficients
@@ -254,38 +173,64 @@ def fit_neighbourhoods(
     collinear neighbours, and their fits are made along that line instead of being invalid
     (MSE inf); the coefficients then hold only on the line. Requires m >= k_min.
     """
-    n, m, _ = x.shape
-    z = _regressors(x - ref[:, None, :], settings.model)  # [n, m, p]
-    p = z.shape[-1]
-    o = y.shape[-1]
-    ks = np.arange(settings.k_min, m + 1)
-    n_k = len(ks)
-    zz = z[:, :, :, None] * z[:, :, None, :]  # [n, m, p, p]
-    a = np.cumsum(zz, axis=1)[:, ks - 1]  # [n, K, p, p]: normal matrix of the k nearest
-    b = np.cumsum(z[:, :, :, None] * y[:, :, None, :], axis=1)[:, ks - 1]  # [n, K, p, o]
-    if settings.ridge:
-        a = a + settings.ridge * np.eye(p)
-    inv, singular = _inverse(a)
-    if along is not None:
-        inv, singular = _line_inverse(a, inv, singular, along, settings.model)
-    theta = inv @ b  # [n, K, p, o]
-    # Leverages and fitted values of every neighbour under every k, as two batched matmuls.
-    leverage = zz.reshape(n, m, p * p) @ inv.reshape(n, n_k, p * p).transpose(0, 2, 1)  # [n,m,K]
-    fitted = z @ theta.transpose(0, 2, 1, 3).reshape(n, p, n_k * o)  # [n, m, K*o]
-    residual = (np.tile(y, (1, 1, n_k)) - fitted).reshape(n, m, n_k, o)
-    inside = np.arange(m)[:, None] < ks[None, :]  # [m, K]: neighbour i is in the fit of k
-    room = np.where(inside, 1.0 - leverage, 1.0)
-    degenerate = singular | (room <= 1e-12).any(axis=1)  # [n, K]
-    # PRESS: residual / (1 - h_ii) inside the fit of k, 0 outside (and where degenerate)
-    weight = np.divide(1.0, room, out=np.zeros_like(room), where=inside & (room > 1e-12))
-    mse = np.einsum("nmko,nmk->nko", residual**2, weight**2) / ks[:, None]  # [n, K, o]
-    mse[degenerate] = np.inf
-    best = np.argmin(mse, axis=1)  # first minimum: ties go to the smaller k
-    rows = np.arange(n)[:, None]
-    outs = np.arange(y.shape[-1])[None, :]
-    # contiguous, as the cache's copies are: einsum's summation order follows the layout
-    coef = np.ascontiguousarray(theta[rows, best, :, outs].transpose(0, 2, 1))  # [n, p, 4]
-    return Fit(coef, mse[rows, best, outs], ks[best], inv[rows, best])
+    x = np.ascontiguousarray(x, dtype=float)
+    along = np.zeros((len(x), 2)) if along is None else np.ascontiguousarray(along, dtype=float)
+    model = kernel.LINEAR if settings.model == "linear" else kernel.QUADRATIC
+    return Fit(
+        *kernel.fit_batch(
+            x,
+            np.ascontiguousarray(y, dtype=float),
+            np.ascontiguousarray(ref, dtype=float),
+            along,
+            model,
+            settings.k_min,
+            float(settings.ridge),
+        )
+    )
+
+
+class _FitCache:
+    """The fit cache's arrays: an open-addressing table of ordered neighbour sets + on-line flag
+    (keys[e] = [m, on, indices]) and per entry the winning fit (inverses of the gated outputs
+    only, for h_q) and its centre. The kernel adds and clears entries; `reserve` makes room."""
+
+    def __init__(self, p: int, k_max: int) -> None:
+        self.state = np.zeros(2, dtype=np.int64)  # entries in use, entries added by the last call
+        self.table = np.full(512, -1, dtype=np.int64)
+        self.keys = np.empty((0, k_max + 2), dtype=np.int64)
+        self.coef = np.empty((0, p, N_OUTPUTS))
+        self.mse = np.empty((0, N_OUTPUTS))
+        self.k = np.empty((0, N_OUTPUTS), dtype=np.int64)
+        self.inverse = np.empty((0, len(GATED), p, p))
+        self.ref = np.empty((0, 2))
+
+    def __len__(self) -> int:
+        return int(self.state[0])
+
+    def clear(self) -> None:
+        self.state[0] = 0
+        self.table.fill(-1)
+
+    def reserve(self, extra: int) -> None:
+        """Room for `extra` more entries, the table at most half full."""
+        need = len(self) + extra
+        if need > len(self.keys):
+            size = max(need, 2 * len(self.keys), 256)
+            for name in ("keys", "coef", "mse", "k", "inverse", "ref"):
+                old = getattr(self, name)
+                new = np.empty((size, *old.shape[1:]), dtype=old.dtype)
+                new[: len(self)] = old[: len(self)]
+                setattr(self, name, new)
+        if 2 * need > len(self.table):
+            size = len(self.table)
+            while size < 2 * need:
+                size *= 2
+            self.table = np.full(size, -1, dtype=np.int64)
+            kernel.rehash(self.table, self.keys, len(self))
+
+    @property
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        return (self.table, self.keys, self.coef, self.mse, self.k, self.inverse, self.ref)
 
 
 class LazyLearner:
@@ -314,17 +259,32 @@ class LazyLearner:
         self._index = NeighbourIndex(2, rebuild_every)
         self._values = np.empty((1024, N_OUTPUTS))
         self._poses = np.empty((1024, 2))
-        # Fit cache: ordered neighbour set (bytes of its indices) -> slot in the arrays below.
-        self._cache: dict[bytes, int] = {}
-        p = settings.n_parameters
-        self._c_fit = Fit(
-            np.empty((0, p, N_OUTPUTS)),
-            np.empty((0, N_OUTPUTS)),
-            np.empty((0, N_OUTPUTS), dtype=np.int64),
-            np.empty((0, N_OUTPUTS, p, p)),
+        self._cache = _FitCache(settings.n_parameters, settings.k_max)
+        ridge = float(settings.ridge)
+        inf = np.inf
+        self._fpar = np.array(
+            [
+                *settings.tolerances,
+                ridge,
+                inf if settings.guard_distance is None else settings.guard_distance,
+                inf if settings.guard_leverage is None else settings.guard_leverage,
+            ],
+            dtype=float,
         )
-        self._c_ref = np.empty((0, 2))
-        self.stats = FitStats()
+        # ridge fits are centred on q and never cached nor made along lines (module docstring)
+        self._ipar = np.array(
+            [
+                kernel.LINEAR if settings.model == "linear" else kernel.QUADRATIC,
+                settings.k_min,
+                settings.k_max,
+                settings.statistic == "rmse",
+                not ridge,
+                reuse_fits and not ridge,
+                _MAX_CACHE,
+            ],
+            dtype=np.int64,
+        )
+        self._stats = np.zeros(2, dtype=np.int64)
 
     def __len__(self) -> int:
         return len(self._index)
@@ -370,79 +330,29 @@ class LazyLearner:
         self._poses[n0:n1] = poses
         self._index.add(self.normalise(poses))
 
+    @property
+    def stats(self) -> FitStats:
+        """Fits computed and reused by predict so far."""
+        return FitStats(int(self._stats[0]), int(self._stats[1]))
+
     def predict(self, poses: np.ndarray) -> Prediction:
-        s = self.settings
-        poses = np.asarray(poses, dtype=float).reshape(-1, 2)
+        poses = np.ascontiguousarray(poses, dtype=float).reshape(-1, 2)
         if not np.isfinite(poses).all():
             raise ValueError("poses must be finite (NaN or inf in talus_height or foot_angle)")
         n = len(poses)
-        q = self.normalise(poses)
-        values = np.full((n, N_OUTPUTS), np.nan)
-        mse = np.full((n, N_OUTPUTS), np.inf)
-        k = np.zeros((n, N_OUTPUTS), dtype=np.int64)
-        if len(self) < s.k_min:
-            return Prediction(values, mse, k, np.ones(n, dtype=bool), self.nearest(poses))
-        idx, dist = self._index.query(q, s.k_max)
-        x = self._index.points[idx]  # [n, m, 2]
-        # the line the k_min nearest share with the query (ridge fits stay the toolbox's)
-        along = None if s.ridge else shared_line(x[:, : s.k_min], q)
-        if s.ridge:
-            fit = fit_neighbourhoods(x, self._values[idx], q, s)
-            ref = q
-            self.stats.computed += n
-        elif self.reuse_fits:
-            fit, ref = self._cached_fits(idx, x, along)
-        else:
-            ref = x[:, 0]
-            fit = fit_neighbourhoods(x, self._values[idx], ref, s, along)
-            self.stats.computed += n
-        dq = _regressors(q - ref, s.model)  # [n, p]
-        values = np.einsum("np,npo->no", dq, fit.coef)
-        mse, k = fit.mse, fit.k
-        stat = mse if s.statistic == "mse" else np.sqrt(mse)
-        need = (stat[:, GATED] > np.asarray(s.tolerances)).any(axis=1)
-        if s.guard_distance is not None:
-            need |= dist[:, 0] > s.guard_distance
-        if s.guard_leverage is not None:
-            inv = fit.inverse[:, list(GATED)]  # [n, 2, p, p]
-            leverage = np.einsum("np,nopq,nq->no", dq, inv, dq)
-            need |= (leverage > s.guard_leverage).any(axis=1)
-        return Prediction(values, mse, k, need, idx[:, 0].copy())
-
-    def _cached_fits(
-        self, idx: np.ndarray, x: np.ndarray, along: np.ndarray
-    ) -> tuple[Fit, np.ndarray]:
-        """Fits of the ordered neighbour sets idx[n, m], computed once per distinct set and
-        side of its line (along is a function of the set where nonzero)."""
-        on = along.any(axis=1).tolist()
-        keys = [row.tobytes() + bytes([flag]) for row, flag in zip(idx, on, strict=True)]
-        slots = self._cache
-        if len(slots) + len({key for key in keys if key not in slots}) > _MAX_CACHE:
-            slots.clear()  # full: start afresh (before choosing what this batch must fit)
-        first: dict[bytes, int] = {}  # equal keys inside one batch are fitted once
-        for i, key in enumerate(keys):
-            if key not in slots:
-                first.setdefault(key, i)
-        if first:
-            rows = np.fromiter(first.values(), dtype=np.int64, count=len(first))
-            ref = x[rows, 0]
-            values = self._values[idx[rows]]
-            fit = fit_neighbourhoods(x[rows], values, ref, self.settings, along[rows])
-            start = len(slots)
-            end = start + len(rows)
-            self._grow_cache(end)
-            for store, part in zip(self._c_fit, fit, strict=True):
-                store[start:end] = part
-            self._c_ref[start:end] = ref
-            slots.update(zip(first, range(start, end), strict=True))
-            self.stats.computed += len(rows)
-        self.stats.reused += len(keys) - len(first)
-        at = np.fromiter((slots[key] for key in keys), dtype=np.int64, count=len(keys))
-        return Fit(*(store[at] for store in self._c_fit)), self._c_ref[at]
-
-    def _grow_cache(self, size: int) -> None:
-        if size <= len(self._c_ref):
-            return
-        size = max(size, 2 * len(self._c_ref), 256)
-        self._c_fit = Fit(*(np.resize(a, (size, *a.shape[1:])) for a in self._c_fit))
-        self._c_ref = np.resize(self._c_ref, (size, 2))
+        values = np.empty((n, N_OUTPUTS))
+        mse = np.empty((n, N_OUTPUTS))
+        k = np.empty((n, N_OUTPUTS), dtype=np.int64)
+        need = np.empty(n, dtype=bool)
+        nearest = np.empty(n, dtype=np.int64)
+        cache = self._cache
+        cache.reserve(n)
+        self._ipar[kernel.I_MAX_CACHE] = _MAX_CACHE  # read per call: tests shrink it
+        self._ipar[kernel.I_CACHE] = self.reuse_fits and not self.settings.ridge
+        kernel.predict_batch(
+            poses, self._offset, self._scale, self._fpar, self._ipar,
+            self._index.arrays[0], self._values, len(self), *self._index.arrays[1:],
+            *cache.arrays, cache.state,
+            values, mse, k, need, nearest, self._stats,
+        )  # fmt: skip
+        return Prediction(values, mse, k, need, nearest)

@@ -5,6 +5,7 @@ import pytest
 
 import surrogate.lazy as lazy
 from surrogate.lazy import LazyLearner, LazySettings, fit_neighbourhoods
+from tests.surrogate import lazy_reference as reference
 
 BOUNDS = ((0.0, 0.1), (-0.5, 0.5))
 
@@ -129,7 +130,7 @@ def test_press_along_a_line_equals_brute_force_loo(model: str, degree: int) -> N
             # leverage of a point on the line, z' inverse z = r'(R'R)^-1 r along it
             kk = k[j, o]
             r = np.vander(s[j, :kk], degree + 1, increasing=True)
-            zq = lazy._regressors(x[j, 5] - q[j], model)
+            zq = reference._regressors(x[j, 5] - q[j], model)
             h = zq @ inverse[j, o] @ zq
             assert h == pytest.approx(r[5] @ np.linalg.solve(r.T @ r, r[5]), rel=1e-8)
 
@@ -157,7 +158,7 @@ def test_two_parallel_lines_stay_invalid_for_the_quadratic_model() -> None:
     for k, finite in ((7, True), (10, False)):  # 6x6 singular at both, collinear at 7 only
         s = LazySettings(k_min=k, k_max=k, model="quadratic")
         mse = fit_neighbourhoods(x[:, :k], y[:, :k], x[:, 0], s, along).mse
-        assert np.isfinite(mse).all() == finite and (mse < 1e-28).all() == finite
+        assert np.isfinite(mse).all() == finite and (mse < 1e-26).all() == finite
 
 
 def test_non_collinear_fits_are_bit_identical_with_the_line_extension() -> None:
@@ -363,12 +364,16 @@ def test_queries_on_the_clamp_line_are_answered_from_the_database(monkeypatch) -
     # force: a line through a sine, within its PRESS estimate
     np.testing.assert_allclose(pred.values, curved_field(q), rtol=1e-3, atol=5.0)
     off = np.array([[0.0503, -0.399]])  # 1 mrad inside the envelope, neighbours on the line
-    monkeypatch.setattr(lazy, "shared_line", lambda x, q: np.zeros_like(q))  # the paper's rule
-    paper = edge_database(line, interior=300)
+    # the paper's rule (no fits along lines), on the numpy reference
+    monkeypatch.setattr(reference, "shared_line", lambda x, q: np.zeros_like(q))
+    paper = reference.LazyLearner(learner.settings, BOUNDS)
+    paper.add(learner.poses, learner.values)
     assert paper.predict(q).need_fe.all()
-    old, new = paper.predict(off), learner.predict(off)
-    for name in ("values", "loo_mse", "k", "need_fe"):
-        np.testing.assert_array_equal(getattr(new, name), getattr(old, name))
+    old, new = paper.predict(off), learner.predict(off)  # off the line: the paper's answer
+    np.testing.assert_array_equal(new.k, old.k)
+    np.testing.assert_array_equal(new.need_fe, old.need_fe)
+    np.testing.assert_allclose(new.values, old.values, rtol=1e-10)
+    np.testing.assert_allclose(new.loo_mse, old.loo_mse, rtol=1e-8)
 
 
 def test_queries_on_a_sloped_edge_match_brute_force_and_off_it_need_fe() -> None:
