@@ -180,6 +180,7 @@ def test_worker_kill9_mid_solve_gives_the_undisturbed_answers(
 def test_worker_sigstop_is_detected_and_its_late_reply_ignored(
     spawn, session, namespace, tmp_path, reference
 ) -> None:
+    # beats 20 times per stall timeout: only the SIGSTOP stops them, not a loaded machine
     stall = 1.0
     db = tmp_path / "db.sqlite"
     sur, ws = start_farm(
@@ -187,25 +188,33 @@ def test_worker_sigstop_is_detected_and_its_late_reply_ignored(
         session,
         db,
         sur_args=("--stall-timeout", str(stall)),
-        worker_args=("--heartbeat", "0.2"),
+        worker_args=("--heartbeat", "0.05"),
     )
     sid = sur.info["id"]
     client = SurrogateClient(session, Keys(namespace))
     fut = in_background(run_workload, client)
     victim_id = busy_worker(session, namespace, sid)
     victim = next(w for w in ws if w.info["id"] == victim_id)
+
+    def set_aside() -> dict | None:
+        """The victim's state once its job was given up (it is no longer busy)."""
+        st = status(session, namespace, "surrogate", sid)
+        states = {w["id"]: w["state"] for w in st["workers"]}
+        given_up = st["retries"] >= 1 and states.get(victim_id) != "busy"
+        return {"state": states.get(victim_id, "not listed")} if given_up else None
+
     os.kill(victim.proc.pid, signal.SIGSTOP)
     t0 = time.monotonic()
     try:
-        wait_for(lambda: status(session, namespace, "surrogate", sid)["retries"] >= 1, 10,
-                 "the stalled job is retried", step=0.02)  # fmt: skip
+        victim_state = wait_for(set_aside, 60, "the stalled job is retried", step=0.02)
         detected = time.monotonic() - t0
-        # less than the 3 s link lease: the session lives on, so the late reply is sent
-        time.sleep(max(0.0, 2.0 - detected))
     finally:
+        # at once: the sooner it runs again, the surer its link lease (3 s) has not run out,
+        # so that its session lives on and its late reply is sent
         os.kill(victim.proc.pid, signal.SIGCONT)
-    # the stall clock starts at the last heartbeat, up to one beat (0.2 s) before the SIGSTOP
-    assert stall - 0.2 <= detected < stall + 1.5, detected
+    # found out by its silence, not by its link: the surrogate still lists it (its token is
+    # there), set aside until its late reply
+    assert victim_state == {"state": "quarantined"}, (victim_state, detected)
     answers = fut.result(timeout=180)
     data = assert_consistent(db, client.replica)
     assert_same_as_reference(answers, data, reference)

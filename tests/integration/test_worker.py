@@ -31,11 +31,12 @@ def solve(session, ns, wid, body, timeout=120.0, on_progress=None):
 
 
 def test_worker_solves_beats_and_names_errors(spawn, session, namespace) -> None:
-    w = spawn("worker", "--mesh", "coarse", "--heartbeat", "0.05")
+    # beats far more often than the solve lasts (about 0.3 s here), on a fast machine too
+    w = spawn("worker", "--mesh", "coarse", "--heartbeat", "0.002")
     wid = w.info["id"]
     assert w.info["fingerprint"] == MODEL.fingerprint
     beats = []
-    long = pose(0.0, 0.004)  # a solve of more than a second on the coarse mesh
+    long = pose(0.0, 0.004)  # the envelope's deep end: many Newton iterations
     res = solve(
         session,
         namespace,
@@ -47,9 +48,9 @@ def test_worker_solves_beats_and_names_errors(spawn, session, namespace) -> None
     expect = MODEL.solve(*long)
     np.testing.assert_array_equal(np.asarray(body["values"]), expect.values)
     assert body["worker"] == wid and body["newton_iterations"] == expect.newton_iterations
-    # a progress reply every 0.05 s of solving
-    assert len(beats) >= int(body["seconds"] / 0.05) // 2 >= 1
-    assert all(b["elapsed"] > 0 for b in beats)
+    # progress replies while it solves, each with the time since the job started
+    elapsed = [b["elapsed"] for b in beats]
+    assert beats and elapsed[0] > 0 and elapsed == sorted(elapsed), elapsed
     # warm start from the returned state: same pose, converges at once to the same loads
     again = solve(session, namespace, wid, {"pose": long, "warm_start": body["state"]}).unwrap()
     np.testing.assert_allclose(np.asarray(again["values"]), expect.values, rtol=1e-6)

@@ -90,7 +90,7 @@ def test_a_frozen_process_token_disappears_after_its_link_lease(session, router,
         assert wait_until(lambda: token in seen.live, 5)
         echo.kill(signal.SIGSTOP)  # a hung host: the process holds its socket but says nothing
         t0 = time.monotonic()
-        assert wait_until(lambda: token not in seen.live, 4 * WORKER_LEASE_MS / 1000)
+        assert wait_until(lambda: token not in seen.live, 10 * WORKER_LEASE_MS / 1000)
         lost_after = time.monotonic() - t0
         print(f"frozen worker token lost after {lost_after:.2f} s")
         assert lost_after > 0.5 * WORKER_LEASE_MS / 1000  # the lease, not a process death

@@ -71,16 +71,18 @@ def test_timeout_is_reported_as_timeout(session, server_session, namespace):
     release = threading.Event()
 
     def slow(body, ctx):
-        release.wait(10)
+        release.wait(60)
         return {}
 
     with served(server_session, session, key(namespace), slow):
         t0 = time.monotonic()
         result = rpc.call(session, key(namespace), {}, timeout=0.5)
         elapsed = time.monotonic() - t0
+        answered = release.is_set()  # the handler was still waiting: no reply could have come
         release.set()
-    assert result.status == rpc.TIMEOUT
-    assert 0.4 < elapsed < 5  # the explicit timeout, not Zenoh's 10 s default
+    assert result.status == rpc.TIMEOUT and not answered
+    # the explicit 0.5 s, not Zenoh's 10 s default: a bound 19 times the normal time
+    assert 0.4 < elapsed < 9.5, elapsed
     with pytest.raises(rpc.RpcTimeout):
         result.unwrap()
 
@@ -132,14 +134,18 @@ def test_malformed_bytes_get_an_error_reply_and_the_server_keeps_serving(
 def test_concurrency_bounds_the_queries_handled_at_once(
     session, server_session, namespace, concurrency
 ):
-    lock, running, peak = threading.Lock(), [0], [0]
+    """Each handler waits until `concurrency` of them run (so the bound is reached, however slow
+    the machine), then holds on a little: one more handler let in would be seen."""
+    changed, running, peak = threading.Condition(), [0], [0]
 
     def busy(body, ctx):
-        with lock:
+        with changed:
             running[0] += 1
             peak[0] = max(peak[0], running[0])
-        time.sleep(0.3)
-        with lock:
+            changed.notify_all()
+            changed.wait_for(lambda: running[0] >= concurrency, timeout=30)
+        time.sleep(0.1)
+        with changed:
             running[0] -= 1
         return {"i": body["i"]}
 

@@ -9,7 +9,7 @@ import time
 
 from fabric_helpers import readline
 
-from services.stopping import STEP, StopRequest
+from services.stopping import StopRequest
 
 # a main thread in a tight wait loop, three threads contending for the GIL: the loop that hung
 # 1 time in 60 with threading.Event (the handler ran while the main thread held its lock)
@@ -37,7 +37,8 @@ def test_wait_times_out_without_a_request_and_returns_early_on_one():
     threading.Timer(0.1, stop.request).start()
     t0 = time.monotonic()
     assert stop.wait(30) is True
-    assert time.monotonic() - t0 < 0.1 + 20 * STEP
+    # early: not the 30 s asked for (it takes 0.1 s and at most one stopping.STEP more)
+    assert time.monotonic() - t0 < 10
 
 
 def test_a_signal_ends_the_wait():

@@ -22,15 +22,21 @@ class FingerprintMismatch(Exception):
 
 
 class SimWorker:
-    """Answers after `delay` s (progress every `beat` s if set) or raises `error`; counts jobs."""
+    """Answers after `delay` s (progress every `beat` s if set) or raises `error`; counts jobs.
+    A `hung` one says nothing until release() (or stop()), however long that takes."""
 
-    def __init__(self, session, keys: Keys, wid: str, delay=0.0, error=None, beat=None) -> None:
+    def __init__(
+        self, session, keys: Keys, wid: str, delay=0.0, error=None, beat=None, hung=False
+    ) -> None:
         self.wid, self.delay, self.error, self.seen = wid, delay, error, []
         self._lock = threading.Lock()
+        self._released = threading.Event()
 
         def handler(body, ctx):
             with self._lock:
                 self.seen.append(tuple(body["pose"]))
+            if hung:
+                self._released.wait(120)
             end = time.monotonic() + self.delay
             while time.monotonic() < end:
                 if beat:
@@ -49,7 +55,11 @@ class SimWorker:
         self.server = serve(session, keys.worker_solve(wid), handler)
         self.token = declare_ready(session, keys.worker_token(wid))
 
+    def release(self) -> None:
+        self._released.set()
+
     def stop(self) -> None:
+        self.release()
         self.token.undeclare()
         self.server.close()
 
@@ -81,9 +91,11 @@ def test_each_job_runs_on_exactly_one_worker(session, namespace) -> None:
 
 
 def test_slow_worker_with_heartbeat_is_not_a_stall(session, namespace) -> None:
+    """A job three stall timeouts long, beating 50 times per stall timeout: a loaded machine
+    would have to hold one beat back for a whole second to call it a stall."""
     keys = Keys(namespace)
-    slow = SimWorker(session, keys, "slow", delay=1.5, beat=0.1)
-    d = Dispatcher(session, keys, "fp", stall_timeout=0.5)
+    slow = SimWorker(session, keys, "slow", delay=3.0, beat=0.02)
+    d = Dispatcher(session, keys, "fp", stall_timeout=1.0)
     try:
         wait_idle(d, 1)
         (r,) = d.solve([FEJob((0.07, 0.0))])
@@ -96,9 +108,11 @@ def test_slow_worker_with_heartbeat_is_not_a_stall(session, namespace) -> None:
 
 def test_hung_and_foreign_workers_are_set_aside_errors_are_answers(session, namespace) -> None:
     keys = Keys(namespace)
-    hung = SimWorker(session, keys, "a-hung", delay=3.0)  # no heartbeat, keeps its token
+    # no heartbeat, keeps its token, and no late reply (which would re-admit it) until the end
+    hung = SimWorker(session, keys, "a-hung", hung=True)
     foreign = SimWorker(session, keys, "b-foreign", error=FingerprintMismatch("other model"))
-    d = Dispatcher(session, keys, "fp", stall_timeout=0.5)
+    # the good worker answers at once, without beats: far within the stall timeout
+    d = Dispatcher(session, keys, "fp", stall_timeout=2.0)
     good = None
     try:
         wait_idle(d, 2)
@@ -117,6 +131,7 @@ def test_hung_and_foreign_workers_are_set_aside_errors_are_answers(session, name
         assert len(bad.seen) == 1  # an application error is not retried
         bad.stop()
     finally:
+        hung.release()  # its call ends: nothing waits on it at close
         d.close()
         hung.stop()
         foreign.stop()

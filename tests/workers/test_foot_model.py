@@ -1,6 +1,7 @@
 """FootModel on the coarse mesh: API contract, equilibrium, physics signs, standing, bad input."""
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -221,9 +222,23 @@ def test_bad_warm_start_is_refused(model):
         FootState.from_arrays({"pose": [0.0, 0.0]})
 
 
-def test_time_limit_raises_not_converged(model):
+def test_time_limit_raises_not_converged(model, monkeypatch):
+    """A fake clock, a minute further on at every reading: the solve is far past its 30 s limit
+    by its first deadline check, on a fast machine or a loaded one."""
+    from workers.foot import model as model_module
+    from workers.foot import solver as solver_module
+
+    readings = []
+
+    def minutes() -> float:
+        readings.append(None)
+        return 60.0 * len(readings)
+
+    clock = SimpleNamespace(perf_counter=minutes)
+    monkeypatch.setattr(model_module, "time", clock)
+    monkeypatch.setattr(solver_module, "time", clock)
     with pytest.raises(NotConverged, match="time limit"):
-        model.solve(ball_height(model, 0.0, 0.005), 0.0, time_limit=0.05)
+        model.solve(ball_height(model, 0.0, 0.005), 0.0, time_limit=30.0)
 
 
 def test_principal_stretches_of_a_rotated_homogeneous_stretch(model):
