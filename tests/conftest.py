@@ -31,6 +31,9 @@ from typing import Any
 
 import pytest
 
+# under CI, a skip in a module that must run there is a failure
+from ci_skips import pytest_runtest_makereport  # noqa: F401
+
 from services.supervisor import Child, ChildSpec, Supervisor
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from services import rpc
-from services.codec import ENCODING, array, field, pack, unpack
+from services.codec import DEFAULT_MAX_BYTES, ENCODING, array, field, pack, unpack
 from services.config import open_session, session_config
 
 pytestmark = pytest.mark.integration
@@ -182,3 +182,25 @@ def test_call_refuses_to_send_an_oversized_body(session, namespace):
 def test_call_requires_a_positive_timeout(session, namespace):
     with pytest.raises(ValueError, match="positive timeout"):
         rpc.call(session, key(namespace), {}, timeout=0)
+
+
+@pytest.mark.timeout(300)
+def test_a_message_above_64_mib_is_refused_by_its_sender(session, server_session, namespace):
+    """The real limit (services.codec.DEFAULT_MAX_BYTES), through the session router: a body
+    just above 64 MiB is refused before sending, and the server sees nothing of it; one just
+    below goes through."""
+    n = DEFAULT_MAX_BYTES // 8  # float64s: the array alone is the whole limit
+
+    def size(body, ctx):
+        return {"n": len(field(body, "x", array, shape=(None,)))}
+
+    with served(server_session, session, key(namespace), size) as server:
+        result = rpc.call(session, key(namespace), {"x": np.zeros(n)}, timeout=60)
+        assert (result.status, result.error) == (rpc.ERROR, "OversizedMessage"), result
+        assert f"exceeds the limit of {DEFAULT_MAX_BYTES}; not sent" in result.message
+        assert (server.served, server.failed) == (0, 0)
+        below = n - 1024  # 8 KiB under: room for the message's own bytes
+        assert rpc.call(session, key(namespace), {"x": np.zeros(below)}, timeout=120).body == {
+            "n": below
+        }
+        assert (server.served, server.failed) == (1, 0)
