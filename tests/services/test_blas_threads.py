@@ -29,7 +29,7 @@ before = threads()
 one_blas_thread()
 child = subprocess.run(
     [sys.executable, "-c", "import os; print(os.environ.get('OPENBLAS_NUM_THREADS'))"],
-    capture_output=True, text=True, check=True,
+    capture_output=True, text=True, check=True, timeout=60,
 ).stdout.strip()
 print(json.dumps({"before": before, "after": threads(), "child": child}))
 """

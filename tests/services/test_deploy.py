@@ -183,6 +183,7 @@ def test_tls_router_config_opens_and_enforces_mtls(tmp_path):
         [str(ROOT / "scripts/make-certs"), str(certs), "--", "worker"],
         check=True,
         capture_output=True,
+        timeout=120,
     )
     text = (DOCKER / "zenoh/router-tls.json5").read_text().replace("/etc/zenoh/certs", str(certs))
     cfg = json.loads(text)

@@ -35,6 +35,7 @@ def certs(tmp_path_factory):
         [str(ROOT / "scripts/make-certs"), str(d), "--", "worker-1", "alice"],
         check=True,
         capture_output=True,
+        timeout=120,
     )
     return d
 

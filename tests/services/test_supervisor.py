@@ -94,6 +94,7 @@ def start_up(*extra):
 
 def read_until(proc, lines, text, timeout=20, *, at_start=False):
     """Read `proc`'s output into `lines` until a line contains (or starts with) `text`."""
+
     def done(line):
         return line.startswith(text) if at_start else text in line
 
@@ -114,7 +115,7 @@ def stop_up(proc, timeout):
         except subprocess.TimeoutExpired as e:
             out = e.output.decode(errors="replace") if isinstance(e.output, bytes) else e.output
         ps = subprocess.run(
-            ["ps", "-eo", "pid,pgid,stat,etime,args"], capture_output=True, text=True
+            ["ps", "-eo", "pid,pgid,stat,etime,args"], capture_output=True, text=True, timeout=30
         )
         pytest.fail(f"fefarm up still running {timeout} s after SIGTERM:\n{out}\n{ps.stdout}")
     assert proc.returncode == 0, out
@@ -311,8 +312,10 @@ def test_parent_death_signal_is_not_inherited_by_grandchildren():
         "import subprocess, sys; from services.supervisor import die_with_parent; "
         "die_with_parent(); "
         f"print(subprocess.run([sys.executable, '-c', {grandchild!r}], capture_output=True, "
-        "text=True).stdout.strip())"
+        "text=True, timeout=60).stdout.strip())"
     )
     env = dict(os.environ, FEFARM_SUPERVISOR_PID=str(os.getpid()))
-    out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, "-c", child], env=env, capture_output=True, text=True, timeout=90
+    )
     assert (out.returncode, out.stdout.strip()) == (0, "alive"), out.stderr
