@@ -29,6 +29,7 @@ import numpy as np
 
 from services.keys import Keys
 from services.rpc import NoReplier, RpcTimeout, call
+from surrogate.core import lookahead_candidates
 from surrogate.lazy import LazyLearner, LazySettings
 
 
@@ -125,16 +126,6 @@ class SurrogateClient:
         if len(pts["poses"]):
             self.replica.add(np.asarray(pts["poses"]), np.asarray(pts["values"]))
 
-    def _candidates(self, poses: np.ndarray, rates: np.ndarray) -> np.ndarray:
-        """float64[m, L, 2]: poses moved 1..L spacings along their rates (normalised L1)."""
-        step = self.replica.normalise(rates) - self.replica.normalise(np.zeros(2))
-        length = np.abs(step).sum(axis=1)
-        moving = length > 0
-        direction = np.zeros_like(rates)
-        direction[moving] = rates[moving] / length[moving, None]  # pose per normalised L1 unit
-        reach = self.lookahead_spacing * np.arange(1, self.lookahead + 1)
-        return poses[:, None, :] + reach[None, :, None] * direction[:, None, :]
-
     def predict(
         self, poses: np.ndarray, rates: np.ndarray | None = None
     ) -> tuple[np.ndarray, list[str]]:
@@ -163,8 +154,12 @@ class SurrogateClient:
             if len(miss):
                 body = {"poses": poses[miss], "known": len(self.replica)}
                 if self.lookahead and rates is not None:
-                    body["ahead"] = self._candidates(
-                        poses[miss], np.asarray(rates, dtype=float).reshape(-1, 2)[miss]
+                    body["ahead"] = lookahead_candidates(
+                        self.replica,
+                        poses[miss],
+                        np.asarray(rates, dtype=float).reshape(-1, 2)[miss],
+                        self.lookahead,
+                        self.lookahead_spacing,
                     )
                 reply = self._call(body)
                 self._sync(reply)

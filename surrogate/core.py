@@ -312,6 +312,21 @@ class Surrogate:
         return added
 
 
+def lookahead_candidates(
+    learner: LazyLearner, poses: np.ndarray, rates: np.ndarray, lookahead: int, spacing: float
+) -> np.ndarray:
+    """float64[m, L, 2]: each pose moved 1..L times `spacing` (L1 distance in the learner's
+    normalised inputs) along its rate float64[m, 2]; a pose at rest gives copies of itself,
+    which a round skips (they are not `separation` from it)."""
+    step = learner.normalise(rates) - learner.normalise(np.zeros(2))
+    length = np.abs(step).sum(axis=1)
+    moving = length > 0
+    direction = np.zeros_like(rates)
+    direction[moving] = rates[moving] / length[moving, None]  # pose per normalised L1 unit
+    reach = spacing * np.arange(1, lookahead + 1)
+    return poses[:, None, :] + reach[None, :, None] * direction[:, None, :]
+
+
 def _key(pose: np.ndarray) -> bytes:
     """The bits of a pose, with -0.0 as 0.0 (equal poses, one key)."""
     return (np.asarray(pose, dtype=np.float64) + 0.0).tobytes()

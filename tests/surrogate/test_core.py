@@ -5,7 +5,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from surrogate.core import FEJob, FEResult, FESolveError, Surrogate
+from surrogate.core import FEJob, FEResult, FESolveError, Surrogate, lookahead_candidates
 from surrogate.lazy import LazyLearner, LazySettings
 from surrogate.store import Store
 
@@ -246,14 +246,15 @@ def test_duplicate_poses_get_the_answer_of_each_copy() -> None:
 
 
 def ahead_of(path: np.ndarray, lookahead: int, spacing: float = 0.006) -> np.ndarray:
-    """Lookahead candidates [steps, n, L, 2]: each pose moved 1..L spacings (normalised L1)
-    along its finite-difference rate, as surrogate.client builds them from the dynamics."""
+    """Lookahead candidates [steps, n, L, 2] along each pose's finite-difference rate."""
     rate = np.gradient(path, axis=0)
-    scale = 1.0 / np.diff(np.asarray(BOUNDS), axis=1).ravel()
-    step = np.abs(rate * scale).sum(axis=-1, keepdims=True)
-    direction = np.divide(rate, step, out=np.zeros_like(rate), where=step > 0)
-    reach = spacing * np.arange(1, lookahead + 1)
-    return path[..., None, :] + reach[:, None] * direction[..., None, :]
+    learner = LazyLearner(LazySettings.guarded(), BOUNDS)
+    return np.stack(
+        [
+            lookahead_candidates(learner, p, r, lookahead, spacing)
+            for p, r in zip(path, rate, strict=True)
+        ]
+    )
 
 
 def run_ahead(sur: Surrogate, path: np.ndarray, runner, lookahead: int):
@@ -324,3 +325,17 @@ def test_lookahead_same_answers_for_any_worker_count_and_skips_what_it_must():
 
     with pytest.raises(ValueError, match="ahead must be"):
         sur.query(poses, Counting(), ahead[0])
+
+
+def test_lookahead_candidates_step_along_the_rate_in_normalised_l1():
+    learner = LazyLearner(LazySettings.guarded(), BOUNDS)
+    poses = np.array([[0.07, 0.1], [0.08, 0.0]])
+    rates = np.array([[-0.02, 0.3], [0.0, 0.0]])  # m/s, rad/s; the second at rest
+    cand = lookahead_candidates(learner, poses, rates, 3, 0.006)
+    assert cand.shape == (2, 3, 2)
+    steps = np.abs(learner.normalise(cand[0]) - learner.normalise(poses[0])).sum(axis=1)
+    np.testing.assert_allclose(steps, [0.006, 0.012, 0.018], rtol=1e-12)
+    moved = cand[0] - poses[0]
+    np.testing.assert_allclose(moved / np.linalg.norm(moved, axis=1)[:, None],
+                               np.tile(rates[0] / np.linalg.norm(rates[0]), (3, 1)))  # fmt: skip
+    np.testing.assert_array_equal(cand[1], np.tile(poses[1], (3, 1)))
