@@ -1,5 +1,7 @@
 """Forward simulation: a real jump, take-off, batching, symmetry, foot-call economy, errors."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from analytic_foot import AnalyticFoot
@@ -13,6 +15,7 @@ from coordinator.simulate import simulate
 
 MODEL = Model.from_preset("gerritsen")
 G = MODEL.gravity
+PAIRS = ((3, 6, 3), (12, 15, 3), (18, 26, 8), (34, 42, 8))  # (right, left, length) in x
 
 
 def extensors(level: float = 1.0, others: float = 0.01) -> np.ndarray:
@@ -96,18 +99,25 @@ def test_batch_of_33_equals_33_single_runs(x0):
         assert np.abs(one.states[0] - batch.states[i]).max() <= 1e-12
 
 
-def test_left_right_symmetry(jumps):
-    _, batch, _, _ = jumps
-    k = batch.steps[0] + 1
-    s = batch.states[0, :k]
-    pairs = [(3, 6, 3), (12, 15, 3), (18, 26, 8), (34, 42, 8)]  # (right, left, length)
-    for r, l, n in pairs:
-        right, left = slice(r, r + n), slice(l, l + n)
-        # equal to the round-off of the LU solve (which treats rows in order), amplified by the
-        # stiff muscle states over 1200 steps: measured 7e-10
-        assert np.abs(s[:, right] - s[:, left]).max() < 1e-8
-    np.testing.assert_array_equal(s[:2, 3:6], s[:2, 6:9])
-    assert np.abs(batch.foot_loads[0, :k, 0, :2] - batch.foot_loads[0, :k, 1, :2]).max() < 1e-5
+def test_left_right_symmetry(x0):
+    """Both legs get the same arithmetic (coordinator.kernels), so a left/right symmetric start
+    stays symmetric bit for bit. The squat of initial_state is symmetric only to its solver's
+    tolerance (SLSQP leaves the legs' u0 ~5e-9 apart), so this starts from its mirrored copy."""
+    x, u0 = x0.x.copy(), x0.u0.copy()
+    for r, l, n in PAIRS:
+        x[l : l + n] = x[r : r + n]
+    u0[8:] = u0[:8]
+    start = dataclasses.replace(x0, x=x, u0=u0)
+    rng = np.random.default_rng(11)
+    params = np.stack([extensors(), np.clip(extensors() + rng.uniform(-0.1, 0, 32), 0.01, 1)])
+    batch = simulate(MODEL, params, AnalyticFoot(), x0=start)
+    assert batch.took_off.all()
+    for i in range(len(params)):
+        k = batch.steps[i] + 1
+        s = batch.states[i, :k]
+        for r, l, n in PAIRS:
+            np.testing.assert_array_equal(s[:, r : r + n], s[:, l : l + n])
+        np.testing.assert_array_equal(batch.foot_loads[i, :k, 0], batch.foot_loads[i, :k, 1])
 
 
 def test_one_batched_foot_call_per_rhs_and_frozen_sims_cost_nothing(jumps):
