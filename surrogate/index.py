@@ -21,6 +21,8 @@ class NeighbourIndex:
     def __init__(self, dim: int = 2, rebuild_every: int = 64) -> None:
         if rebuild_every < 1:
             raise ValueError(f"rebuild_every must be >= 1, got {rebuild_every}")
+        if dim != 2:
+            raise ValueError(f"the compiled index is two-dimensional, got dim={dim}")
         self.dim = dim
         self.rebuild_every = rebuild_every
         self._points = np.empty((1024, dim))
@@ -40,7 +42,7 @@ class NeighbourIndex:
 
     @property
     def arrays(self) -> tuple[np.ndarray, ...]:
-        """(points buffer, tree-ordered points, their indices, node lo, node hi, node info):
+        """(points buffer, tree-ordered points, their indices, node boxes, node info):
         what surrogate.kernel's knn takes; the tree covers the first len(indices) points."""
         return (self._points, *self._tree)
 

@@ -8,7 +8,7 @@ array operations; here a cached-fit query costs about a microsecond. Every fit o
 same sequence of operations whatever batch it is in, so a cached fit is bit for bit a refit.
 Compiled without fastmath or parallelism: results are deterministic and independent of threads.
 
-Distances are L1, summed over the dimensions in order (one formula everywhere, so candidates from
+Points are 2D. Distances are L1, |dx| + |dy| (one formula everywhere, so candidates from
 the tree and from the scan compare exactly); neighbours are ordered by (distance, insertion
 index). The tree prunes a node only when its box's distance exceeds the current k-th distance:
 rounding is monotonic, so the box's distance never exceeds that of a point inside it, and a node
@@ -69,13 +69,11 @@ def _select(perm, pts, dim, lo, hi, kth):
 
 @njit(cache=True)
 def build_tree(points, n):
-    """k-d tree over points[:n]: (tree-ordered points, their indices, node boxes lo and hi,
-    node info [start, end, first child or -1])."""
-    d = points.shape[1]
+    """k-d tree over points[:n, 2]: (tree-ordered points, their indices, node boxes
+    [x lo, x hi, y lo, y hi], node info [start, end, first child or -1])."""
     perm = np.arange(n)
     cap = 2 * (n // ((LEAF + 1) // 2) + 1) + 1
-    lo = np.empty((cap, d))
-    hi = np.empty((cap, d))
+    box = np.empty((cap, 4))
     info = np.empty((cap, 3), dtype=np.int64)
     count = 0
     if n > 0:
@@ -84,19 +82,14 @@ def build_tree(points, n):
     node = 0
     while node < count:
         start, end = info[node, 0], info[node, 1]
-        for j in range(d):
-            lo[node, j] = np.inf
-            hi[node, j] = -np.inf
+        x_lo, x_hi, y_lo, y_hi = np.inf, -np.inf, np.inf, -np.inf
         for t in range(start, end):
-            for j in range(d):
-                v = points[perm[t], j]
-                lo[node, j] = min(lo[node, j], v)
-                hi[node, j] = max(hi[node, j], v)
+            x, y = points[perm[t], 0], points[perm[t], 1]
+            x_lo, x_hi = min(x_lo, x), max(x_hi, x)
+            y_lo, y_hi = min(y_lo, y), max(y_hi, y)
+        box[node, 0], box[node, 1], box[node, 2], box[node, 3] = x_lo, x_hi, y_lo, y_hi
         if end - start > LEAF:
-            dim, width = 0, -1.0
-            for j in range(d):
-                if hi[node, j] - lo[node, j] > width:
-                    dim, width = j, hi[node, j] - lo[node, j]
+            dim = 0 if x_hi - x_lo >= y_hi - y_lo else 1
             mid = start + (end - start) // 2
             _select(perm, points, dim, start, end, mid)
             info[node, 2] = count
@@ -104,11 +97,11 @@ def build_tree(points, n):
             info[count + 1, 0], info[count + 1, 1], info[count + 1, 2] = mid, end, -1
             count += 2
         node += 1
-    tpts = np.empty((n, d))
+    tpts = np.empty((n, 2))
     for t in range(n):
-        for j in range(d):
-            tpts[t, j] = points[perm[t], j]
-    return tpts, perm, lo[:count].copy(), hi[:count].copy(), info[:count].copy()
+        tpts[t, 0] = points[perm[t], 0]
+        tpts[t, 1] = points[perm[t], 1]
+    return tpts, perm, box[:count].copy(), info[:count].copy()
 
 
 @njit(cache=True, inline="always")
@@ -132,63 +125,72 @@ def _offer(dist, index, bd, bi, cnt, k):
 
 
 @njit(cache=True, inline="always")
-def _box(q, lo, hi, node):
-    """L1 distance of q to the box of node: a lower bound of its points' distances."""
-    gap = 0.0
-    for j in range(q.shape[0]):
-        if q[j] < lo[node, j]:
-            gap += lo[node, j] - q[j]
-        elif q[j] > hi[node, j]:
-            gap += q[j] - hi[node, j]
-    return gap
+def _box(qx, qy, box, node):
+    """L1 distance of (qx, qy) to the box of node: a lower bound of its points' distances."""
+    gx = 0.0
+    if qx < box[node, 0]:
+        gx = box[node, 0] - qx
+    elif qx > box[node, 1]:
+        gx = qx - box[node, 1]
+    gy = 0.0
+    if qy < box[node, 2]:
+        gy = box[node, 2] - qy
+    elif qy > box[node, 3]:
+        gy = qy - box[node, 3]
+    return gx + gy
 
 
 @njit(cache=True)
-def knn(q, k, points, n, tpts, tid, lo, hi, info, bd, bi, stack, stack_lb):
+def knn(q, k, points, n, tpts, tid, box, info, bd, bi, stack, stack_lb):
     """The k nearest of points[:n] to q (tree over points[:len(tid)], scan of the rest) into
     bd, bi ordered by (distance, index); returns how many (min(k, n))."""
-    d = q.shape[0]
+    qx, qy = q[0], q[1]
     cnt = 0
     if k == 0:
         return 0
+    kth = np.inf  # the k-th distance once there are k
     n_tree = tid.shape[0]
     for i in range(n_tree, n):  # the scan first: it tightens the bound before the tree
-        dist = abs(points[i, 0] - q[0])
-        for j in range(1, d):
-            dist += abs(points[i, j] - q[j])
-        cnt = _offer(dist, i, bd, bi, cnt, k)
-    if n_tree:
-        top = 0
-        stack[0] = 0
-        stack_lb[0] = _box(q, lo, hi, 0)
-        top = 1
-        while top:
-            top -= 1
-            node = stack[top]
-            if cnt == k and stack_lb[top] > bd[k - 1]:
-                continue
-            child = info[node, 2]
-            if child < 0:
-                for t in range(info[node, 0], info[node, 1]):
-                    dist = abs(tpts[t, 0] - q[0])
-                    for j in range(1, d):
-                        dist += abs(tpts[t, j] - q[j])
+        dist = abs(points[i, 0] - qx) + abs(points[i, 1] - qy)
+        if dist <= kth:
+            cnt = _offer(dist, i, bd, bi, cnt, k)
+            if cnt == k:
+                kth = bd[k - 1]
+    if n_tree == 0:
+        return cnt
+    stack[0] = 0
+    stack_lb[0] = _box(qx, qy, box, 0)
+    top = 1
+    while top:
+        top -= 1
+        if stack_lb[top] > kth:
+            continue
+        node = stack[top]
+        child = info[node, 2]
+        if child < 0:
+            for t in range(info[node, 0], info[node, 1]):
+                dist = abs(tpts[t, 0] - qx) + abs(tpts[t, 1] - qy)
+                if dist <= kth:
                     cnt = _offer(dist, tid[t], bd, bi, cnt, k)
-                continue
-            la = _box(q, lo, hi, child)
-            lb = _box(q, lo, hi, child + 1)
-            if la <= lb:  # the nearer child on top, visited first
-                stack[top], stack_lb[top] = child + 1, lb
-                stack[top + 1], stack_lb[top + 1] = child, la
-            else:
-                stack[top], stack_lb[top] = child, la
-                stack[top + 1], stack_lb[top + 1] = child + 1, lb
-            top += 2
+                    if cnt == k:
+                        kth = bd[k - 1]
+            continue
+        la = _box(qx, qy, box, child)
+        lb = _box(qx, qy, box, child + 1)
+        near, far, l_near, l_far = child, child + 1, la, lb
+        if lb < la:
+            near, far, l_near, l_far = child + 1, child, lb, la
+        if l_far <= kth:  # the farther below, visited after the nearer
+            stack[top], stack_lb[top] = far, l_far
+            top += 1
+        if l_near <= kth:
+            stack[top], stack_lb[top] = near, l_near
+            top += 1
     return cnt
 
 
 @njit(cache=True)
-def knn_batch(queries, k, points, n, tpts, tid, lo, hi, info):
+def knn_batch(queries, k, points, n, tpts, tid, box, info):
     """knn for every row of queries: indices int64[m, k'] and distances float64[m, k']."""
     k = min(k, n)
     m = queries.shape[0]
@@ -197,7 +199,7 @@ def knn_batch(queries, k, points, n, tpts, tid, lo, hi, info):
     stack = np.empty(2 * info.shape[0] + 2, dtype=np.int64)
     stack_lb = np.empty(2 * info.shape[0] + 2)
     for r in range(m):
-        knn(queries[r], k, points, n, tpts, tid, lo, hi, info, dist[r], idx[r], stack, stack_lb)
+        knn(queries[r], k, points, n, tpts, tid, box, info, dist[r], idx[r], stack, stack_lb)
     return idx, dist
 
 
@@ -497,7 +499,7 @@ def rehash(table, keys, count):
 def predict_batch(
     poses, offset, scale, fpar, ipar,
     points, values, n,
-    tpts, tid, lo, hi, info,
+    tpts, tid, box, info,
     table, keys, c_coef, c_mse, c_k, c_inv, c_ref, state,
     out_values, out_mse, out_k, out_need, out_nearest, stats,
 ):  # fmt: skip
@@ -528,7 +530,7 @@ def predict_batch(
         for r in range(nb):
             out_nearest[r] = -1
             if n:
-                knn(qs[r], 1, points, n, tpts, tid, lo, hi, info, bd1, bi1, stack, stack_lb)
+                knn(qs[r], 1, points, n, tpts, tid, box, info, bd1, bi1, stack, stack_lb)
                 out_nearest[r] = bi1[0]
             for o in range(N_OUT):
                 out_values[r, o] = np.nan
@@ -542,7 +544,7 @@ def predict_batch(
     x = np.empty((m, 2))
     y = np.empty((m, N_OUT))
     for r in range(nb):
-        knn(qs[r], m, points, n, tpts, tid, lo, hi, info, bd[r], bi[r], stack, stack_lb)
+        knn(qs[r], m, points, n, tpts, tid, box, info, bd[r], bi[r], stack, stack_lb)
         along[r, 2] = 0.0
         if lines:
             for i in range(k_min):

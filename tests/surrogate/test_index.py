@@ -57,3 +57,34 @@ def test_tie_goes_to_first_inserted() -> None:
     index.add(pts[::-1].copy())  # insertion order 0 = (3,3), 1 = (0,-1), ...
     idx, _ = index.query(np.zeros((1, 2)), 2)
     np.testing.assert_array_equal(idx, [[1, 2]])
+
+
+def test_clustered_paths_ties_and_far_queries_equal_brute_force() -> None:
+    """Points on 1D paths (as a simulation leaves them), many exact copies and equal distances,
+    queries on, beside and far outside the data; k larger than a leaf and than the buffer."""
+    rng = np.random.default_rng(4)
+    t = rng.random(3000)
+    paths = np.column_stack([t, 0.3 + 0.2 * np.sin(6 * t)])
+    lattice = rng.integers(0, 64, (1500, 2)) / 64.0  # exact binary fractions: exact ties
+    pts = np.vstack([paths, lattice, lattice[:300], paths[:200]])
+    index = NeighbourIndex(rebuild_every=500)
+    for chunk in np.array_split(pts, 7):
+        index.add(chunk)
+        queries = np.vstack(
+            [
+                paths[rng.integers(0, 3000, 5)] + rng.normal(0, 1e-3, (5, 2)),
+                lattice[rng.integers(0, 1500, 5)] + 0.5 / 64.0,
+                rng.uniform(-3.0, 4.0, (3, 2)),
+            ]
+        )
+        for k in (1, 20, 70):
+            idx, dist = index.query(queries, k)
+            ref_i, ref_d = brute(index.points, queries, k)
+            np.testing.assert_array_equal(idx, ref_i)
+            np.testing.assert_array_equal(dist, ref_d)
+    assert index.rebuilds >= 5
+
+
+def test_only_two_dimensions() -> None:
+    with pytest.raises(ValueError, match="two-dimensional"):
+        NeighbourIndex(3)
