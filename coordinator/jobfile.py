@@ -73,7 +73,7 @@ class SurrogateSpec:
     # candidate poses ahead of each miss on its path, solved in the same FE round when they
     # would miss too (surrogate.client): the width of a round, whatever the number of workers
     lookahead: int = 1
-    lookahead_spacing: float = 0.008  # L1, normalised inputs: twice the guard distance
+    lookahead_spacing: float = 0.006  # L1, normalised inputs; above the round separation
 
 
 @dataclass(frozen=True)

@@ -120,14 +120,23 @@ def test_job_resumes_after_a_coordinator_restart(spawn, session, namespace, tmp_
     assert len(its) == 3  # iterations 0..2, iteration 1 recorded once after the resume
 
 
-@pytest.mark.slow
-def test_same_job_same_answer_with_one_and_two_workers(spawn, session, namespace, tmp_path):
-    heights = []
-    for workers in (1, 2):
+def test_same_job_same_result_with_one_two_and_four_workers(spawn, session, namespace, tmp_path):
+    """Lookahead rounds are a function of the job and the database, never of the farm: the
+    same job on 1, 2 and 4 workers writes the same result.json (apart from wall times) and the
+    same database, point for point."""
+    results, databases = [], []
+    for workers in (1, 2, 4):
         d, ns = tmp_path / f"w{workers}", f"{namespace}-{workers}"
         d.mkdir()
         farm(spawn, d, workers=workers, ns=ns)
         job_id = submit(session, ns, d, iterations=1)["job_id"]
         assert watch_job(session, Keys(ns), job_id, lambda u: None)["state"] == "done"
-        heights.append(json.loads((d / "run" / "result.json").read_text())["jump_height"])
-    assert abs(heights[0] - heights[1]) < 1e-6
+        result = json.loads((d / "run" / "result.json").read_text())
+        del result["wall_time"]
+        results.append(result)
+        databases.append(np.load(d / "run" / "database.npz"))
+    assert results[0]["fe_usage"]["lookahead_points"] > 0  # the rounds did solve ahead
+    for result, database in zip(results[1:], databases[1:], strict=True):
+        assert result == results[0]
+        for name in ("poses", "values"):
+            np.testing.assert_array_equal(database[name], databases[0][name])
