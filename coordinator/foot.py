@@ -33,6 +33,8 @@ class FootLoads(Protocol):
 # m: an angle beyond the envelope's foot_angle range counts as this lever times the angle, in
 # talus height (about the ankle-to-ball distance: 0.01 rad beyond the range = 1 mm too low)
 ANGLE_ARM = 0.1
+# knots of EnvelopeClamp's table of lowest(theta) over a finite foot_angle range
+SCREEN_KNOTS = 4097
 
 
 class EnvelopeClamp:
@@ -61,14 +63,44 @@ class EnvelopeClamp:
         stiffness: float = 1e6,
     ) -> None:
         self.foot, self.lowest, self.angles, self.stiffness = foot, lowest, angles, stiffness
+        self._screen: tuple[np.ndarray, float] | None = None
+
+    def _edge(self, y: np.ndarray, clipped: np.ndarray) -> np.ndarray:
+        """lowest(clipped) where y may be below it, -inf elsewhere (the same loads: no depth,
+        max(y, edge) = y). The FE foot's lowest is a min over its skin nodes, ~100 us per
+        batch, on every RHS; a table over the angle range bounds it from above per cell by the
+        larger knot plus slope x spacing, where slope is twice the largest of the table's
+        differences (lowest is Lipschitz and varies on scales far above the spacing), so only
+        the poses within that bound of the edge are evaluated exactly."""
+        lo, hi = self.angles
+        if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+            return self.lowest(clipped)
+        if self._screen is None:
+            knots = self.lowest(np.linspace(lo, hi, SCREEN_KNOTS))
+            step = np.abs(np.diff(knots)).max()
+            self._screen = (
+                np.maximum(knots[:-1], knots[1:]) + 2.0 * step,
+                (hi - lo) / (SCREEN_KNOTS - 1),
+            )
+        upper, h = self._screen
+        finite = np.isfinite(clipped)
+        cell = np.clip(
+            ((np.where(finite, clipped, lo) - lo) / h).astype(np.int64), 0, SCREEN_KNOTS - 2
+        )
+        near = ~(y >= upper[cell]) | ~finite
+        edge = np.full(clipped.shape, -np.inf)
+        if near.any():
+            edge[near] = self.lowest(clipped[near])
+        return edge
 
     def loads(
         self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
     ) -> np.ndarray:
         theta = np.asarray(theta, dtype=float)
+        y = np.asarray(y, dtype=float)
         clipped = np.clip(theta, *self.angles)
-        edge = self.lowest(clipped)
-        depth = np.maximum(edge - np.asarray(y, dtype=float), 0.0)
+        edge = self._edge(y, clipped)
+        depth = np.maximum(edge - y, 0.0)
         if rates is not None:
             # a pose moved to the edge is not where its path goes: no rate to extrapolate
             moved = (depth > 0) | (clipped != theta)
