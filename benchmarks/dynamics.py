@@ -2,27 +2,32 @@
 
 Prints: wall time of one jump simulation and of a batch of 33 (nominal + 32 finite-difference
 perturbations, as one SQP gradient) with the analytic test foot, steps and foot calls per
-simulation, the batch/single ratio (goal <= 3) and the RHS cost split; then the convergence of the
+simulation, the batch/single ratio (goal <= 3); the RHS cost at N = 1 and 33, compiled kernels
+(coordinator.dynamics.state_rate) against the plain-numpy reference
+(tests/coordinator/dynamics_reference.py), in the same run; then the convergence of the
 jump height, take-off time and trajectory against dt; then finite-difference derivatives of the
 jump height at shrinking steps (smoothness of the parameter-to-objective map).
 
     flock /tmp/fefarm-heavy.lock scripts/with-venv python benchmarks/dynamics.py [--json] \
         [--figures docs]        # also writes dynamics_filmstrip.png, dynamics_convergence.png
 
-Machine of the committed figures: 2-core Xeon shared with other jobs, one BLAS thread.
+Writes benchmarks/results/dynamics.json (the report, with the machine and the git commit).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "coordinator"))
+import dynamics_reference  # noqa: E402
 from analytic_foot import AnalyticFoot  # noqa: E402
 from machine import describe
 
@@ -31,6 +36,9 @@ from coordinator.excitation import MUSCLE_GROUPS  # noqa: E402
 from coordinator.initial import initial_state  # noqa: E402
 from coordinator.model import Model  # noqa: E402
 from coordinator.simulate import simulate  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results" / "dynamics.json"
+IMPLEMENTATIONS = {"numpy": dynamics_reference.state_rate, "compiled": dynamics.state_rate}
 
 DT_STUDY_MS = (0.025, 0.05, 0.1, 0.2, 0.25, 0.5)  # the first is the reference
 
@@ -69,7 +77,8 @@ def median_time(fn, repeats: int) -> tuple[float, object]:
 
 
 def rhs_split(model, x0, foot) -> dict[str, float]:
-    """Median microseconds per RHS evaluation for N = 1 and 33, with and without the foot."""
+    """Median microseconds per RHS evaluation for N = 1 and 33, with and without the foot, of
+    each implementation; the two alternate within each repeat, so that both see the same load."""
 
     class Free:  # the loads of the analytic foot, precomputed: isolates the dynamics
         def __init__(self, n):
@@ -84,14 +93,38 @@ def rhs_split(model, x0, foot) -> dict[str, float]:
         u = np.tile(x0.u0, (n, 1))
         free = Free(n)
         for label, f in (("dynamics", free), ("with_foot", foot)):
-            reps = []
-            for _ in range(5):
-                t0 = time.perf_counter()
-                for _ in range(400):
-                    dynamics.state_rate(model, x, u, f)
-                reps.append((time.perf_counter() - t0) / 400 * 1e6)
-            out[f"rhs_us_{label}_n{n}"] = float(np.median(reps))
+            reps: dict[str, list[float]] = {name: [] for name in IMPLEMENTATIONS}
+            for _ in range(7):
+                for name, rate in IMPLEMENTATIONS.items():
+                    t0 = time.perf_counter()
+                    for _ in range(400):
+                        rate(model, x, u, f)
+                    reps[name].append((time.perf_counter() - t0) / 400 * 1e6)
+            for name, r in reps.items():
+                out[f"rhs_us_{name}_{label}_n{n}"] = float(np.median(r))
     return out
+
+
+def one_simulation_numpy(model, x0, p) -> float:
+    """Median wall time of one jump simulation with the numpy reference RHS (patched in)."""
+    import coordinator.simulate as sim
+
+    try:
+        sim.state_rate = dynamics_reference.state_rate
+        t, _ = median_time(lambda: simulate(model, p[None], AnalyticFoot(), x0=x0), 3)
+    finally:
+        sim.state_rate = dynamics.state_rate
+    return t
+
+
+def git_commit() -> str:
+    root = Path(__file__).resolve().parents[1]
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True)
+    dirty = subprocess.run(
+        ["git", "status", "--porcelain", "--", "coordinator", "benchmarks/dynamics.py"],
+        cwd=root, capture_output=True, text=True,
+    ).stdout.strip()  # fmt: skip
+    return head.stdout.strip() + (" (coordinator or this benchmark modified)" if dirty else "")
 
 
 def convergence(model, x0, p) -> tuple[list[dict], dict]:
@@ -177,14 +210,17 @@ def main() -> None:
     batch_p = gradient_batch(p)
     t_batch, batch = median_time(lambda: simulate(model, batch_p, AnalyticFoot(), x0=x0), 3)
     split = rhs_split(model, x0, foot)
+    t_one_numpy = one_simulation_numpy(model, x0, p)
     rows, runs = convergence(model, x0, p)
     fd = fd_smoothness(model, x0, p)
     report = {
-        "machine": f"{describe()}, numpy {np.__version__}",
+        "machine": f"{describe()}, numpy {np.__version__}, numba {numba.__version__}",
+        "commit": git_commit(),
         "preset": args.preset,
         "initial_state_s": t_init,
         "initial_state_foot_calls": x0.foot_calls,
         "one_simulation_s": t_one,
+        "one_simulation_numpy_rhs_s": t_one_numpy,
         "steps_per_simulation": int(one.steps[0]),
         "foot_calls_per_simulation": int(one.foot_calls),
         "jump_height_m": float(one.jump_height[0]),
@@ -199,6 +235,7 @@ def main() -> None:
     }
     if args.figures:
         figures(model, runs, rows, args.figures)
+    RESULTS.write_text(json.dumps(report, indent=1) + "\n")
     if args.json:
         print(json.dumps(report, indent=1))
         return
@@ -206,11 +243,17 @@ def main() -> None:
     print(f"initial state: {t_init * 1e3:.0f} ms, {x0.foot_calls} foot calls")
     print(f"one jump simulation: {t_one:.3f} s (median of 5), {one.steps[0]} steps, "
           f"{one.foot_calls} foot calls, take-off {one.takeoff_time[0] * 1e3:.1f} ms, "
-          f"jump height {one.jump_height[0] * 100:.2f} cm")  # fmt: skip
+          f"jump height {one.jump_height[0] * 100:.2f} cm; with the numpy RHS "
+          f"{t_one_numpy:.3f} s")  # fmt: skip
     print(f"batch of 33 (one gradient): {t_batch:.3f} s (median of 3) = "
           f"{t_batch / t_one:.2f} x one simulation (goal <= 3), steps {batch.steps.min()}-"
           f"{batch.steps.max()}, {batch.foot_calls} batched foot calls")  # fmt: skip
-    print("RHS evaluation [us]: " + ", ".join(f"{k[7:]} {v:.0f}" for k, v in split.items()))
+    print("RHS evaluation [us], median of 7 x 400 (dynamics: foot loads precomputed):")
+    print("   N  part        numpy  compiled  speed-up")
+    for n in (1, 33):
+        for label in ("dynamics", "with_foot"):
+            old, new = (split[f"rhs_us_{name}_{label}_n{n}"] for name in IMPLEMENTATIONS)
+            print(f"  {n:2d}  {label:10s} {old:6.1f}  {new:8.1f}  {old / new:8.1f}")
     print(f"\nRK4 step convergence (reference dt = {DT_STUDY_MS[0]:.3f} ms):")
     print(
         " dt [ms]  steps  jump height [cm]  error [m]   take-off [ms]  error [s]  max|dq|   max|dl|"
