@@ -88,6 +88,9 @@ class StandInFarm:
                 "lookahead_points": len(self.ahead),
                 "lookahead_unused": len(self.ahead - self.used)}  # fmt: skip
 
+    def foot_load_seconds(self) -> dict[str, float]:
+        return {"fe": self.surrogate.counters.solve_seconds}
+
     def lowest_talus_height(self, theta):
         return np.full(np.shape(theta), LOWEST)
 

@@ -37,6 +37,9 @@ from coordinator.results import (
 )
 
 SOURCES = ("fe", "surrogate", "exact")
+# the job's phases in result.json's wall_time, which add up to its "total"; the other entries
+# are parts of them: optimisation_foot_loads (of optimisation) and foot_loads_* (Farm)
+PHASES = ("initial_state", "optimisation", "final_simulation", "database_export")
 # m: the optimiser's region is the foot model's envelope shrunk by this much in talus height
 # (and by ENVELOPE_MARGIN / ANGLE_ARM = 0.001 rad at the ends of its foot_angle range); trial
 # simulations beyond it are clamped to it. The envelope check (benchmarks/fe_envelope.py edge)
@@ -69,6 +72,12 @@ class Farm(Protocol):
     def fe_usage(self) -> dict[str, int]:
         """Of the database points this job added: "points", "unused" (never the nearest point
         of a hit), "lookahead_points" (solved ahead of a miss), "lookahead_unused"."""
+        ...
+
+    def foot_load_seconds(self) -> dict[str, float]:
+        """Wall time [s] of the surrogate answers this job received, split: "predict" (in
+        process), "service" (waiting for the surrogate service, FE rounds included) and "fe"
+        (the service's FE rounds)."""
         ...
 
     def lowest_talus_height(self, theta: np.ndarray) -> np.ndarray:
@@ -171,7 +180,7 @@ def run_job(
     write_json(run / "job.json", spec.to_dict())
     wall: dict[str, float] = dict(resume["wall_time"]) if resume else {}
     t_start = time.perf_counter()
-    elapsed_before = sum(v for k, v in wall.items() if k != "optimisation_foot_loads")
+    elapsed_before = sum(wall.get(k, 0.0) for k in PHASES)
 
     def timed(phase: str, t0: float) -> None:
         wall[phase] = wall.get(phase, 0.0) + time.perf_counter() - t0
@@ -279,7 +288,8 @@ def run_job(
     timed("database_export", t0)
     # phases add up to the total; optimisation_foot_loads is the part of optimisation spent
     # waiting for foot loads (surrogate, transport and FE), the rest is dynamics and SQP
-    wall["total"] = sum(v for k, v in wall.items() if k not in ("total", "optimisation_foot_loads"))
+    wall.update({f"foot_loads_{k}": v for k, v in farm.foot_load_seconds().items()})
+    wall["total"] = sum(wall.get(k, 0.0) for k in PHASES)
     result = summary(
         job=spec.to_dict(),
         x=opt.x,

@@ -248,6 +248,10 @@ class ClientFarm:
     def fe_usage(self) -> dict[str, int]:
         return self.client.fe_usage()
 
+    def foot_load_seconds(self) -> dict[str, float]:
+        c = self.client.counters
+        return {"predict": c.predict_seconds, "service": c.service_seconds, "fe": c.fe_seconds}
+
     def database(self) -> tuple[np.ndarray, np.ndarray]:
         rows = np.arange(len(self.client.replica))
         return self.client.replica.poses_at(rows), self.client.replica.values_at(rows)

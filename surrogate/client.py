@@ -40,6 +40,9 @@ class ClientCounters:
     exact: int = 0
     local: int = 0  # poses answered without a round trip
     round_trips: int = 0
+    predict_seconds: float = 0.0  # in the replica's predict (hits, exact zeros, misses found)
+    service_seconds: float = 0.0  # waiting for the service's replies, FE rounds included
+    fe_seconds: float = 0.0  # of which the service's FE rounds (as it measured them)
 
 
 class SurrogateClient:
@@ -142,6 +145,7 @@ class SurrogateClient:
         else:
             if not np.isfinite(poses).all():
                 raise ValueError("poses must be finite (NaN or inf in talus_height or foot_angle)")
+            t0 = time.perf_counter()
             contact = np.flatnonzero(np.asarray(self._in_contact(poses), dtype=bool))
             pred = self.replica.predict(poses[contact])
             hit = contact[~pred.need_fe]
@@ -151,6 +155,7 @@ class SurrogateClient:
                 source[i] = "surrogate"
             miss = contact[pred.need_fe]
             self.counters.local += n - len(miss)
+            self.counters.predict_seconds += time.perf_counter() - t0
             if len(miss):
                 body = {"poses": poses[miss], "known": len(self.replica)}
                 if self.lookahead and rates is not None:
@@ -161,7 +166,10 @@ class SurrogateClient:
                         self.lookahead,
                         self.lookahead_spacing,
                     )
+                t0 = time.perf_counter()
                 reply = self._call(body)
+                self.counters.service_seconds += time.perf_counter() - t0
+                self.counters.fe_seconds += float(reply["fe_seconds"])
                 self._sync(reply)
                 values[miss] = np.asarray(reply["values"])
                 self._ahead_points.update(np.asarray(reply["ahead_points"]).tolist())

@@ -29,6 +29,7 @@ solved is again a function of the query and the database alone.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -84,6 +85,7 @@ class QueryResult:
     rounds: int
     nearest: np.ndarray  # int64[n]: a hit's nearest stored point at its decision, else -1
     ahead_points: np.ndarray  # int64[a]: learner indices of the lookahead points it added
+    solve_seconds: float  # wall time spent in `solve` (the FE rounds)
 
 
 @dataclass
@@ -98,6 +100,7 @@ class Counters:
     rounds: int = 0
     ahead_solves: int = 0  # lookahead poses solved (included in solves)
     ahead_failed: int = 0  # lookahead solves that failed and were dropped
+    solve_seconds: float = 0.0  # wall time in `solve`
 
 
 class Surrogate:
@@ -160,6 +163,7 @@ class Surrogate:
         rank = np.empty_like(order)
         rank[order] = np.arange(len(order))
         distinct = first[order]
+        t_solve = self.counters.solve_seconds
         values, loo, source, nearest, rounds, added = self._query_distinct(
             poses[distinct], solve, None if ahead is None else ahead[distinct]
         )
@@ -180,6 +184,7 @@ class Surrogate:
             rounds,
             nearest,
             np.asarray(added, dtype=np.int64),
+            c.solve_seconds - t_solve,
         )
 
     def _query_distinct(self, poses: np.ndarray, solve: Solve, ahead: np.ndarray | None):
@@ -274,10 +279,12 @@ class Surrogate:
             )
             for j, p in enumerate(targets)
         ]
+        t0 = time.perf_counter()
         results = list(solve(jobs))
+        c = self.counters
+        c.solve_seconds += time.perf_counter() - t0
         if len(results) != len(jobs):
             raise RuntimeError(f"solve returned {len(results)} results for {len(jobs)} jobs")
-        c = self.counters
         c.solves += len(jobs)
         c.ahead_solves += len(extra)
         is_miss = np.arange(len(jobs)) < len(chosen)

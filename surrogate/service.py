@@ -6,7 +6,8 @@ Queryable `fefarm/<ns>/surrogate/query`:
             "info": bool (optional: add fingerprint, mesh, bounds and settings to the reply)}
   reply    {"values": float64[n, 4], "source": [str], "loo_mse": float64[n, 4] (-1: no fit),
             "nearest": int64[n] (a hit's nearest point, else -1), "ahead_points": int64[a]
-            (indices of the lookahead points this query added), "n_points": int,
+            (indices of the lookahead points this query added), "fe_seconds": float (wall
+            time of its FE rounds), "n_points": int,
             "points": {"start", "poses", "values"}}
 `points` holds the database from index `known` on, and comes only when `known` is sent;
 `known` is how many points the caller's read replica holds, so a
@@ -117,6 +118,7 @@ class SurrogateService:
                 "loo_mse": np.where(np.isinf(result.loo_mse), -1.0, result.loo_mse),
                 "nearest": result.nearest,
                 "ahead_points": result.ahead_points,
+                "fe_seconds": result.solve_seconds,
                 "n_points": n_points,
             }
             if want_info:

@@ -49,6 +49,9 @@ class AnalyticFarm:
         n = len(self.points)
         return {"points": n, "unused": 0, "lookahead_points": 0, "lookahead_unused": 0}
 
+    def foot_load_seconds(self):
+        return {"predict": 0.0, "service": 0.0, "fe": 0.0}
+
     def lowest_talus_height(self, theta):
         return np.full(np.shape(theta), 0.04)  # below anything the analytic jump reaches
 
