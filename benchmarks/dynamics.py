@@ -38,6 +38,10 @@ from coordinator.model import Model  # noqa: E402
 from coordinator.simulate import simulate  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "dynamics.json"
+# the files that decide the timed RHS: a modification of one of them is noted with the commit
+RHS_FILES = ("coordinator/dynamics.py", "coordinator/kernels.py", "coordinator/muscles.py",
+             "coordinator/simulate.py", "tests/coordinator/dynamics_reference.py",
+             "benchmarks/dynamics.py")  # fmt: skip
 IMPLEMENTATIONS = {"numpy": dynamics_reference.state_rate, "compiled": dynamics.state_rate}
 
 DT_STUDY_MS = (0.025, 0.05, 0.1, 0.2, 0.25, 0.5)  # the first is the reference
@@ -121,10 +125,10 @@ def git_commit() -> str:
     root = Path(__file__).resolve().parents[1]
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True)
     dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--", "coordinator", "benchmarks/dynamics.py"],
+        ["git", "status", "--porcelain", "--", *RHS_FILES],
         cwd=root, capture_output=True, text=True,
     ).stdout.strip()  # fmt: skip
-    return head.stdout.strip() + (" (coordinator or this benchmark modified)" if dirty else "")
+    return head.stdout.strip() + (" (RHS files modified)" if dirty else "")
 
 
 def convergence(model, x0, p) -> tuple[list[dict], dict]:
