@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from numba import njit
 
 
 @dataclass(frozen=True)
@@ -160,3 +161,21 @@ class FootGeometry:
         p2 = np.linspace(ang + 0.5 * np.pi, ang + 1.5 * np.pi, n // 2)
         arc = lambda c, p: c + r * np.stack([np.cos(p), np.sin(p)], axis=-1)  # noqa: E731
         return np.vstack([arc(t, p1), arc(b, p2)])
+
+
+@njit(cache=True)
+def lowest_skin(skin: np.ndarray, foot_angle: np.ndarray) -> np.ndarray:
+    """float64[n]: the lowest height (y) of the skin nodes skin[m, 2] (foot frame, relative to
+    the ankle) rotated to each foot angle [rad]. Called on every integration stage for both
+    feet of every simulation (contact test, envelope edge): compiled, and with numpy's own
+    arithmetic per node (sin x + cos y, no fused multiply-add), so equal to it bit for bit."""
+    out = np.empty(foot_angle.shape[0])
+    for i in range(foot_angle.shape[0]):
+        s, c = np.sin(foot_angle[i]), np.cos(foot_angle[i])
+        low = np.inf
+        for j in range(skin.shape[0]):
+            h = s * skin[j, 0] + c * skin[j, 1]
+            if h < low:
+                low = h
+        out[i] = low
+    return out

@@ -21,7 +21,7 @@ from scipy.optimize import brentq
 from .assembly import Assembler
 from .contact import ContactSurface
 from .errors import InvalidPose, InvalidState, NotConverged, PoseOutsideEnvelope
-from .geometry import FootGeometry
+from .geometry import FootGeometry, lowest_skin
 from .joint import ArticularContact
 from .material import NeoHookean, Ogden
 from .mesh import LEVELS, build_mesh
@@ -244,8 +244,7 @@ class FootModel:
         poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
         y, th = poses[:, 0], poses[:, 1]
         sk = self._skin if toes else self._ball_heel
-        low = np.min(np.sin(th)[:, None] * sk[:, 0] + np.cos(th)[:, None] * sk[:, 1], axis=1)
-        return -(y + low)
+        return -(y + lowest_skin(sk, np.ascontiguousarray(th)))
 
     def in_contact(self, poses: np.ndarray) -> np.ndarray:
         """bool[n]: does the undeformed foot touch the ground at each (talus_height, foot_angle)?"""
