@@ -238,8 +238,7 @@ class ClientFarm:
         self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
     ) -> np.ndarray:
         poses = np.column_stack([np.ravel(y), np.ravel(theta)])
-        values, source = self.client.predict(poses, rates)
-        self.last_source = np.asarray(source)
+        values, self.last_source = self.client.predict(poses, rates)
         return values
 
     def database_size(self) -> int:

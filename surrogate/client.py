@@ -29,7 +29,7 @@ import numpy as np
 
 from services.keys import Keys
 from services.rpc import NoReplier, RpcTimeout, call
-from surrogate.core import lookahead_candidates
+from surrogate.core import SOURCE_DTYPE, lookahead_candidates
 from surrogate.lazy import LazyLearner, LazySettings
 
 
@@ -75,7 +75,7 @@ class SurrogateClient:
         self.info: dict[str, Any] = {}
         self._in_contact = in_contact
         self._start = 0  # points the replica held before this client's first query
-        self._used: set[int] = set()  # points that were the nearest of a hit
+        self._used = np.zeros(0, dtype=bool)  # per point: was it the nearest of a hit?
         self._ahead_points: set[int] = set()
         if replica:
             self.info = self._first_call(wait_for_service)
@@ -131,17 +131,18 @@ class SurrogateClient:
 
     def predict(
         self, poses: np.ndarray, rates: np.ndarray | None = None
-    ) -> tuple[np.ndarray, list[str]]:
-        """values float64[n, 4] and source[n] in {"surrogate", "fe", "exact"}; rates float64[n, 2]
-        (d talus_height/dt, d foot_angle/dt) let a miss bring its lookahead candidates."""
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """values float64[n, 4] and source str[n] in {"surrogate", "fe", "exact"}; rates
+        float64[n, 2] (d talus_height/dt, d foot_angle/dt) let a miss bring its lookahead
+        candidates."""
         poses = np.ascontiguousarray(poses, dtype=float).reshape(-1, 2)
         n = len(poses)
         values = np.zeros((n, 4))
-        source = ["exact"] * n
+        source = np.full(n, "exact", dtype=SOURCE_DTYPE)
         if self.replica is None:
             reply = self._call({"poses": poses})
             values[:] = np.asarray(reply["values"])
-            source = list(reply["source"])
+            source[:] = reply["source"]
         else:
             if not np.isfinite(poses).all():
                 raise ValueError("poses must be finite (NaN or inf in talus_height or foot_angle)")
@@ -150,9 +151,8 @@ class SurrogateClient:
             pred = self.replica.predict(poses[contact])
             hit = contact[~pred.need_fe]
             values[hit] = pred.values[~pred.need_fe]
-            self._used.update(pred.nearest[~pred.need_fe].tolist())
-            for i in hit:
-                source[i] = "surrogate"
+            source[hit] = "surrogate"
+            self._mark_used(pred.nearest[~pred.need_fe])
             miss = contact[pred.need_fe]
             self.counters.local += n - len(miss)
             self.counters.predict_seconds += time.perf_counter() - t0
@@ -172,15 +172,22 @@ class SurrogateClient:
                 self.counters.fe_seconds += float(reply["fe_seconds"])
                 self._sync(reply)
                 values[miss] = np.asarray(reply["values"])
+                source[miss] = reply["source"]
                 self._ahead_points.update(np.asarray(reply["ahead_points"]).tolist())
-                self._used.update(int(i) for i in np.asarray(reply["nearest"]) if i >= 0)
-                for i, s in zip(miss, reply["source"], strict=True):
-                    source[i] = s
+                nearest = np.asarray(reply["nearest"], dtype=np.int64)
+                self._mark_used(nearest[nearest >= 0])
         c = self.counters
-        c.hits += source.count("surrogate")
-        c.fe += source.count("fe")
-        c.exact += source.count("exact")
+        c.hits += int(np.count_nonzero(source == "surrogate"))
+        c.fe += int(np.count_nonzero(source == "fe"))
+        c.exact += int(np.count_nonzero(source == "exact"))
         return values, source
+
+    def _mark_used(self, points: np.ndarray) -> None:
+        if len(self._used) < len(self.replica):
+            self._used = np.concatenate(
+                [self._used, np.zeros(2 * len(self.replica) - len(self._used), dtype=bool)]
+            )
+        self._used[points] = True
 
     def loads(
         self, y: np.ndarray, theta: np.ndarray, rates: np.ndarray | None = None
@@ -191,10 +198,13 @@ class SurrogateClient:
     def fe_usage(self) -> dict[str, int]:
         """Of the points added since this client started: how many, how many were lookahead
         solves, and how many of each were never the nearest point of a hit (wasted)."""
-        added = set(range(self._start, len(self.replica))) if self.replica is not None else set()
+        n = len(self.replica) if self.replica is not None else 0
+        used = np.zeros(n, dtype=bool)
+        used[: min(n, len(self._used))] = self._used[:n]
+        ahead = np.fromiter(self._ahead_points, dtype=np.int64, count=len(self._ahead_points))
         return {
-            "points": len(added),
-            "unused": len(added - self._used),
-            "lookahead_points": len(self._ahead_points),
-            "lookahead_unused": len(self._ahead_points - self._used),
+            "points": n - self._start,
+            "unused": int(np.count_nonzero(~used[self._start :])),
+            "lookahead_points": len(ahead),
+            "lookahead_unused": int(np.count_nonzero(~used[ahead])),
         }

@@ -39,6 +39,7 @@ from surrogate.lazy import LazyLearner
 from surrogate.store import PointRecord, PointTable
 
 MAX_LOOKAHEAD = 64  # lookahead candidates per pose a query may carry
+SOURCE_DTYPE = "<U9"  # "surrogate" | "fe" | "exact"
 
 
 @dataclass(frozen=True)
@@ -191,7 +192,7 @@ class Surrogate:
         n = len(poses)
         values = np.zeros((n, 4))
         loo = np.zeros((n, 4))
-        source = np.full(n, "exact", dtype="<U9")
+        source = np.full(n, "exact", dtype=SOURCE_DTYPE)
         nearest = np.full(n, -1, dtype=np.int64)
         added: list[int] = []  # learner indices of lookahead points
         contact = np.flatnonzero(np.asarray(self.in_contact(poses), dtype=bool).reshape(n))

@@ -195,7 +195,7 @@ def test_same_answers_and_database_with_one_and_two_workers(spawn, session, name
     np.testing.assert_array_equal(da, dbv)
     for (va, sa), (vb, sb) in zip(a, b, strict=True):
         np.testing.assert_array_equal(va, vb)
-        assert sa == sb
+        assert list(sa) == list(sb)
 
 
 def client_sequence(spawn, session, namespace, db, replica: bool):
@@ -231,7 +231,7 @@ def test_read_replica_gives_the_service_answers_and_saves_round_trips(
     )
     for (va, sa), (vb, sb) in zip(direct, local, strict=True):
         np.testing.assert_array_equal(va, vb)
-        assert sa == sb
+        assert list(sa) == list(sb)
     np.testing.assert_array_equal(loads, local[-1][0])  # FootLoads: the same answers
     assert len(r_client.replica) == list(n_points.values())[0]  # replica == service database
     assert r_client.counters.local > 0  # hits and exact zeros answered in process

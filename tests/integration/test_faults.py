@@ -147,7 +147,7 @@ def assert_same_as_reference(answers, data, reference) -> None:
     assert len(answers) == len(ref_answers)
     for (v, s), (rv, rs) in zip(answers, ref_answers, strict=True):
         np.testing.assert_array_equal(v, rv)
-        assert s == rs
+        assert list(s) == list(rs)
     np.testing.assert_array_equal(data["poses"], ref_data["poses"])
     np.testing.assert_array_equal(data["values"], ref_data["values"])
 
