@@ -127,13 +127,19 @@ class Tally:
     def counts(self, steps: np.ndarray) -> np.ndarray:
         """int[n, 3]: foot queries per simulation answered by fe, surrogate, exact."""
         out = np.zeros((len(steps), len(SOURCES)), dtype=int)
-        for c, source in enumerate(self.sources):
-            active = np.flatnonzero(steps >= -(-c // 4))  # ceil(c / 4) steps done
-            rows = np.repeat(active, 2)
-            if rows.size != source.size:
-                raise RuntimeError(f"foot call {c}: {source.size} rows for {active.size} sims")
+        done = -(-np.arange(len(self.sources)) // 4)  # ceil(c / 4): steps done before call c
+        # the active set changes only at a take-off: count each run of calls that share it at once
+        ends = np.flatnonzero(np.diff(np.searchsorted(np.sort(steps), done))) + 1
+        for c0, c1 in zip([0, *ends], [*ends, len(self.sources)], strict=True):
+            active = np.flatnonzero(steps >= done[c0])
+            block = self.sources[c0:c1]
+            if any(source.size != 2 * active.size for source in block):
+                c = next(c0 + i for i, s in enumerate(block) if s.size != 2 * active.size)
+                raise RuntimeError(f"foot call {c}: {self.sources[c].size} rows for "
+                                   f"{active.size} sims")  # fmt: skip
+            stacked = np.stack(block).reshape(len(block), active.size, 2)
             for k, name in enumerate(SOURCES):
-                np.add.at(out[:, k], rows[source == name], 1)
+                out[active, k] += (stacked == name).sum(axis=(0, 2))
         return out
 
 
