@@ -120,6 +120,22 @@ def table(run: Path) -> dict:
         ("final simulation + database export",
          w.get("final_simulation", 0.0) + w.get("database_export", 0.0)),
     ]  # fmt: skip
+    if "foot_loads_fe" in w:  # the farm's split of every foot-load wait (optimisation + final)
+        time_rows += [
+            ("foot loads: replica predict (in the coordinator)", w["foot_loads_predict"]),
+            ("foot loads: transport and surrogate service",
+             w["foot_loads_service"] - w["foot_loads_fe"]),
+            ("foot loads: FE rounds (parallel on the workers)", w["foot_loads_fe"]),
+        ]  # fmt: skip
+    usage = r.get("fe_usage")
+    if usage:
+        rows += [
+            ("FE points never the nearest of a hit",
+             f"{usage['unused']} of {usage['points']} "
+             f"({100 * usage['unused'] / max(usage['points'], 1):.1f} %)", "-"),
+            ("of them lookahead (solved ahead of a miss)",
+             f"{usage['lookahead_unused']} of {usage['lookahead_points']}", "-"),
+        ]  # fmt: skip
     if "fe_solve_seconds_job" in extra:
         time_rows.append(("FE solve time, summed over workers", extra["fe_solve_seconds_job"]))
     print(f"fefarm vs Halloran et al. 2009 - run {run}")
