@@ -10,7 +10,7 @@ from fabric_helpers import EchoProcess, wait_until
 from services.config import WORKER_LEASE_MS
 from services.keys import Keys
 from services.liveliness import alive, declare_ready, watch
-from services.rpc import call
+from services.rpc import NO_REPLIER, call
 
 pytestmark = pytest.mark.integration
 
@@ -75,6 +75,8 @@ def test_a_killed_process_token_disappears(session, router, namespace):
         echo.kill(signal.SIGKILL)
         assert wait_until(lambda: token not in seen.live, 5)
         assert ("-", token) in seen.events
+        # its queryable went with its session: a call to it ends at once, not in a timeout
+        assert call(session, keys.worker_solve("w-kill"), {"x": 2}, timeout=5).status == NO_REPLIER
     finally:
         echo.close()
         sub.undeclare()
