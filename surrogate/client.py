@@ -136,6 +136,27 @@ class SurrogateClient:
         float64[n, 2] (d talus_height/dt, d foot_angle/dt) let a miss bring its lookahead
         candidates."""
         poses = np.ascontiguousarray(poses, dtype=float).reshape(-1, 2)
+        rates = None if rates is None else np.asarray(rates, dtype=float).reshape(-1, 2)
+        if len(poses) % 2 == 0 and _pairs_equal(poses) and (rates is None or _pairs_equal(rates)):
+            # both feet of a symmetric jump, pose for pose: one answer serves both (a hit is a
+            # function of the pose and the database alone, so this changes no answer)
+            values, source, sent = self._predict(
+                poses[0::2], None if rates is None else rates[0::2]
+            )
+            values, source, sent = np.repeat(values, 2, axis=0), np.repeat(source, 2), 2 * sent
+        else:
+            values, source, sent = self._predict(poses, rates)
+        c = self.counters
+        c.local += len(poses) - sent
+        c.hits += int(np.count_nonzero(source == "surrogate"))
+        c.fe += int(np.count_nonzero(source == "fe"))
+        c.exact += int(np.count_nonzero(source == "exact"))
+        return values, source
+
+    def _predict(
+        self, poses: np.ndarray, rates: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, int]:
+        """values, source and how many of the poses went to the service."""
         n = len(poses)
         values = np.zeros((n, 4))
         source = np.full(n, "exact", dtype=SOURCE_DTYPE)
@@ -143,44 +164,39 @@ class SurrogateClient:
             reply = self._call({"poses": poses})
             values[:] = np.asarray(reply["values"])
             source[:] = reply["source"]
-        else:
-            if not np.isfinite(poses).all():
-                raise ValueError("poses must be finite (NaN or inf in talus_height or foot_angle)")
+            return values, source, n
+        if not np.isfinite(poses).all():
+            raise ValueError("poses must be finite (NaN or inf in talus_height or foot_angle)")
+        t0 = time.perf_counter()
+        contact = np.flatnonzero(np.asarray(self._in_contact(poses), dtype=bool))
+        pred = self.replica.predict(poses[contact])
+        hit = contact[~pred.need_fe]
+        values[hit] = pred.values[~pred.need_fe]
+        source[hit] = "surrogate"
+        self._mark_used(pred.nearest[~pred.need_fe])
+        miss = contact[pred.need_fe]
+        self.counters.predict_seconds += time.perf_counter() - t0
+        if len(miss):
+            body = {"poses": poses[miss], "known": len(self.replica)}
+            if self.lookahead and rates is not None:
+                body["ahead"] = lookahead_candidates(
+                    self.replica,
+                    poses[miss],
+                    rates[miss],
+                    self.lookahead,
+                    self.lookahead_spacing,
+                )
             t0 = time.perf_counter()
-            contact = np.flatnonzero(np.asarray(self._in_contact(poses), dtype=bool))
-            pred = self.replica.predict(poses[contact])
-            hit = contact[~pred.need_fe]
-            values[hit] = pred.values[~pred.need_fe]
-            source[hit] = "surrogate"
-            self._mark_used(pred.nearest[~pred.need_fe])
-            miss = contact[pred.need_fe]
-            self.counters.local += n - len(miss)
-            self.counters.predict_seconds += time.perf_counter() - t0
-            if len(miss):
-                body = {"poses": poses[miss], "known": len(self.replica)}
-                if self.lookahead and rates is not None:
-                    body["ahead"] = lookahead_candidates(
-                        self.replica,
-                        poses[miss],
-                        np.asarray(rates, dtype=float).reshape(-1, 2)[miss],
-                        self.lookahead,
-                        self.lookahead_spacing,
-                    )
-                t0 = time.perf_counter()
-                reply = self._call(body)
-                self.counters.service_seconds += time.perf_counter() - t0
-                self.counters.fe_seconds += float(reply["fe_seconds"])
-                self._sync(reply)
-                values[miss] = np.asarray(reply["values"])
-                source[miss] = reply["source"]
-                self._ahead_points.update(np.asarray(reply["ahead_points"]).tolist())
-                nearest = np.asarray(reply["nearest"], dtype=np.int64)
-                self._mark_used(nearest[nearest >= 0])
-        c = self.counters
-        c.hits += int(np.count_nonzero(source == "surrogate"))
-        c.fe += int(np.count_nonzero(source == "fe"))
-        c.exact += int(np.count_nonzero(source == "exact"))
-        return values, source
+            reply = self._call(body)
+            self.counters.service_seconds += time.perf_counter() - t0
+            self.counters.fe_seconds += float(reply["fe_seconds"])
+            self._sync(reply)
+            values[miss] = np.asarray(reply["values"])
+            source[miss] = reply["source"]
+            self._ahead_points.update(np.asarray(reply["ahead_points"]).tolist())
+            nearest = np.asarray(reply["nearest"], dtype=np.int64)
+            self._mark_used(nearest[nearest >= 0])
+        return values, source, len(miss)
 
     def _mark_used(self, points: np.ndarray) -> None:
         if len(self._used) < len(self.replica):
@@ -208,3 +224,8 @@ class SurrogateClient:
             "lookahead_points": len(ahead),
             "lookahead_unused": int(np.count_nonzero(~used[ahead])),
         }
+
+
+def _pairs_equal(rows: np.ndarray) -> bool:
+    """Whether rows 2 i and 2 i + 1 are equal for every i (the feet of a symmetric jump)."""
+    return len(rows) > 0 and bool(np.array_equal(rows[0::2], rows[1::2]))
