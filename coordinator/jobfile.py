@@ -5,7 +5,7 @@ the excitation parameterisation and its bounds, the surrogate settings, the inte
 SQP settings and where the results go. Every field has the paper's value as its default, so an
 empty file is the paper's problem. Unknown keys are errors (a typo must not silently fall back to
 a default). Units are SI; the surrogate tolerances are compared with the leave-one-out mean
-squared error, so they are in N^2 and (N m)^2 (see reference/surrogate.md section 1.2).
+squared error, so they are in N^2 and (N m)^2 (docs/surrogate.md, tolerance units).
 """
 
 from __future__ import annotations
@@ -54,14 +54,14 @@ class ExcitationSpec:
 
 @dataclass(frozen=True)
 class SimulationSpec:
-    dt: float = 2e-4  # s, fixed-step RK4 (reference/dynamics_cost.md section 6)
+    dt: float = 2e-4  # s, fixed-step RK4 (docs/dynamics.md)
 
 
 @dataclass(frozen=True)
 class SurrogateSpec:
     # "guarded" = the paper's settings + leverage and distance guards: measured, the paper
     # preset took the 7 clustered points of the initial-state Newton as a database for the
-    # whole jump (LOO error cannot see extrapolation, reference/surrogate.md 1.4), giving
+    # whole jump (LOO error cannot see extrapolation, docs/decisions/guarded-surrogate.md), giving
     # negative stresses
     preset: str = "guarded"
     tol_force: float = 200.0  # N^2 on MSE_LOO of the force
@@ -194,7 +194,7 @@ def _excitation(d: dict[str, Any]) -> ExcitationSpec:
 def _simulation(d: dict[str, Any]) -> SimulationSpec:
     _no_unknown(d, {"dt"}, "simulation")
     dt = _number(d, "dt", SimulationSpec.dt, "simulation")
-    # above 0.34 ms the stretched low-activation iliopsoas goes unstable (dynamics_cost.md 4)
+    # above 0.34 ms the stretched low-activation iliopsoas goes unstable (docs/dynamics.md)
     if not 1e-6 <= dt <= 3.4e-4:
         raise JobFileError("simulation.dt", f"must be in [1e-6, 3.4e-4] s, got {dt}")
     return SimulationSpec(dt=dt)

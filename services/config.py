@@ -1,7 +1,7 @@
 """Zenoh session configuration for every fefarm process, and the security file.
 
 `session_config(mode, ...)` builds a `zenoh.Config` with the settings the farm relies on (see
-../shared/reference/zenoh.md for the measurements behind each): multicast scouting off (stray peers
+docs/architecture.md for the measurements behind each): multicast scouting off (stray peers
 must not find each other), `scouting/delay: 0` (a router opens in ms instead of 500 ms), shared
 memory limited to puts (zenoh#2628: SHM queries are dropped when the receiver is descheduled under
 CPU load, exactly our 2-busy-workers case), an explicit link lease (a frozen host is noticed after

@@ -3,7 +3,7 @@
 Workers are discovered by their liveliness tokens (`…/workers/<id>`, watched with history): a new
 token makes a worker usable at once, a vanished one drops it. The dispatcher owns scheduling: it
 keeps the idle/busy sets under one condition variable, hands each job to the longest-idle worker,
-and never sends to a shared key (Zenoh has no competing-consumer queries, reference/zenoh.md §2).
+and never sends to a shared key (Zenoh has no competing-consumer queries, docs/architecture.md).
 
 A job is retried on another worker when its call ends with no reply (the worker died), times
 out, or gets no progress reply (heartbeat) for `stall_timeout` s (a hung solver keeps its token).

@@ -1,7 +1,7 @@
 """Lazy learning: local linear regression with a PRESS leave-one-out error estimate.
 
 The method of the Lazy Learning Toolbox as Halloran et al. (2009) used it (algorithm and traps:
-shared/reference/surrogate.md). For a query q:
+docs/surrogate.md). For a query q:
 1. neighbours by Manhattan distance on range-normalised, weighted inputs, ordered by
    (distance, insertion index);
 2. for every k in [k_min, k_max] a least-squares plane through the k nearest, fitted per output.

@@ -8,7 +8,7 @@ the contact edge):
 
     force = int p ds,   moment = int (s cos(theta) + 0.07 sin(theta)) p ds   (CCW +)
 
-k = 1.1e8 N/m^3 gives 370 N on a flat foot 4 mm deep (the stand-in of dynamics_cost.md).
+k = 1.1e8 N/m^3 gives 370 N on a flat foot 4 mm deep (docs/dynamics.md).
 peak_pressure = max p / 0.08 m (the FE foot's thickness); peak_von_mises = 0.5 peak_pressure is
 only a placeholder with the right units. A pose with the sole above the ground gives exactly zero.
 """

@@ -307,7 +307,7 @@ def test_extrapolation_is_accepted_in_paper_mode_and_caught_by_the_guard() -> No
     q = np.array([[0.08, 0.0]])  # far beyond the data, where the function bends
     paper = LazyLearner(LazySettings.paper(), BOUNDS)
     paper.add(p, kink)
-    assert not paper.predict(q).need_fe[0]  # LOO cannot see extrapolation (surrogate.md §1.4)
+    assert not paper.predict(q).need_fe[0]  # LOO cannot see extrapolation (docs/surrogate.md)
     guarded = LazyLearner(LazySettings(guard_distance=0.05), BOUNDS)
     guarded.add(p, kink)
     assert guarded.predict(q).need_fe[0]

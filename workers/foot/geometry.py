@@ -21,7 +21,7 @@ class FootGeometry:
     # ankle 70 mm above the sole line: musculoskeletal model contact points (-0.06|0.15, -0.07)
     sole_depth: float = 0.070
     # calcaneus plantar outline: circle (chosen centre) whose bottom leaves an 18 mm heel pad
-    # (heel pad 18.8 mm mean, 20 +- 2 mm: reference/fe_foot.md section 3)
+    # (heel pad 18.8 mm mean, 20 +- 2 mm: docs/fe_foot.md, Geometry)
     heel_centre: tuple[float, float] = (-0.048, -0.032)
     calcaneus_radius: float = 0.020  # chosen (tuberosity curvature)
     heel_pad: float = 0.018
