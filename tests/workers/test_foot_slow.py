@@ -56,7 +56,7 @@ def test_default_mesh_poses_have_one_equilibrium(default_and_fine, name, theta, 
 def test_forefoot_pose_has_one_equilibrium_and_the_same_answer_with_the_mtp_block_refined():
     """With the block's layers doubled (default mesh) the forefoot pose keeps one equilibrium,
     and the force moves by less than the 2 % of the mesh convergence bound (with the 0.5 mm
-    joint clearance it had two, 5-6 % apart: docs/fe_foot.md, Mesh convergence)."""
+    joint clearance it had two, 5-6 % apart: docs/validation/fe_foot.md, One equilibrium)."""
     model = FootModel.from_level("default")
     refined = FootModel.from_level("default", geometry=FootGeometry(mtp_layers_fraction=2.0))
     assert_one_equilibrium(refined, -0.3, 0.006)

@@ -46,7 +46,7 @@ class FootGeometry:
     # MTP joint block (MTP material) between the metatarsal head and the phalanx base, above
     # the tissue band: layers as a fraction of the band's layers (with half as many the block
     # was too stiff to show the toe's second equilibrium, and the fine level was 4 % off in
-    # forefoot force; docs/fe_foot.md, Mesh convergence)
+    # forefoot force; docs/validation/fe_foot.md, One equilibrium)
     mtp_layers_fraction: float = 1.0
     mtp_top_mth_angle: float = np.deg2rad(30.0)  # block's dorsal corner on the metatarsal head
     mtp_top_phalanx_angle: float = np.deg2rad(150.0)  # and on the phalanx base (both chosen)
