@@ -8,6 +8,7 @@ from importlib.metadata import version
 from pathlib import Path
 
 import pytest
+import yaml
 
 from services.cli import build_parser
 from services.commands import SERVICE_ROLES
@@ -18,12 +19,17 @@ DOCKER = ROOT / "docker"
 
 
 def load(name):
-    return json.loads((DOCKER / name).read_text())  # JSON is YAML: compose reads these too
+    """A router config (JSON5 written as plain JSON)."""
+    return json.loads((DOCKER / name).read_text())
+
+
+def load_compose(name):
+    return yaml.safe_load((DOCKER / name).read_text())
 
 
 @pytest.fixture(scope="module")
 def compose():
-    return load("compose.yaml")
+    return load_compose("compose.yaml")
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +86,7 @@ def test_compose_commands_parse_with_the_cli_once_their_role_exists(compose, reg
 
 
 def test_tls_variant_uses_tls_everywhere_and_the_project_acl():
-    tls = load("compose.tls.yaml")
+    tls = load_compose("compose.tls.yaml")
     router = load("zenoh/router-tls.json5")
     assert router["listen"]["endpoints"] == ["tls/0.0.0.0:7447"]
     assert router["transport"]["link"]["tls"]["enable_mtls"] is True
