@@ -12,7 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from workers.foot import OUTPUTS, FootModel
+from services.contract import OUTPUTS
+from workers.foot import FootModel
 
 # (name, foot_angle [rad], heel/ball indentation [m])
 POSES = [("heel", 0.3, 0.006), ("flat", 0.0, 0.004), ("forefoot", -0.3, 0.006)]

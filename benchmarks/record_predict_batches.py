@@ -27,7 +27,8 @@ from coordinator.job import ENVELOPE_MARGIN
 from coordinator.model import Model
 from coordinator.simulate import simulate
 from coordinator.verify import DirectFE
-from surrogate.core import FEResult, FESolveError, Surrogate
+from services.contract import FEResult, FESolveError
+from surrogate.core import Surrogate
 from surrogate.lazy import LazyLearner, LazySettings
 from surrogate.service import contact_bounds
 from surrogate.store import Store

@@ -29,10 +29,10 @@ from conftest import Spawner, start_router  # noqa: E402
 from machine import describe
 
 from services.config import open_session, session_config  # noqa: E402
+from services.contract import FEJob  # noqa: E402
 from services.keys import Keys  # noqa: E402
 from services.liveliness import declare_ready  # noqa: E402
 from services.rpc import serve  # noqa: E402
-from surrogate.core import FEJob  # noqa: E402
 from surrogate.dispatch import Dispatcher  # noqa: E402
 
 

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from surrogate.core import FEResult, FESolveError, Surrogate
+from services.contract import FEResult, FESolveError
+from surrogate.core import Surrogate
 from surrogate.lazy import LazyLearner, LazySettings
 from surrogate.service import contact_bounds
 from surrogate.store import Store

@@ -19,7 +19,8 @@ from machine import describe
 
 from coordinator.model import Model
 from coordinator.simulate import simulate
-from surrogate.core import FEResult, Surrogate
+from services.contract import FEResult
+from surrogate.core import Surrogate
 from surrogate.lazy import LazyLearner, LazySettings
 
 HEEL, TOE, SOLE, K = -0.06, 0.15, 0.07, 1000.0 / 0.008**1.5

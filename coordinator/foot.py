@@ -17,7 +17,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-OUTPUTS = ("force", "moment", "peak_pressure", "peak_von_mises")
+from services.contract import OUTPUTS
 
 
 @runtime_checkable

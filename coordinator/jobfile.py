@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from coordinator.model import preset_names
+from services.contract import MESH_LEVELS
 from surrogate.core import MAX_LOOKAHEAD
-from workers import MESH_LEVELS
 
 N_MUSCLES = 8  # muscle groups, left = right
 PAPER_NODES = (0.09, 0.18, 0.225, 0.27)  # s, excitation nodes of the paper

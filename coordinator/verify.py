@@ -2,7 +2,7 @@
 once with FE at every integration step (direct coupling) and once with the surrogate.
 
 `DirectFE` is a FootLoads that solves every pose it is asked for with an FE `solve` callable
-(surrogate.core's Solve: a list of FEJob -> FEResult | FESolveError, run in parallel by whoever
+(services.contract's Solve: a list of FEJob -> FEResult | FESolveError, run in parallel by whoever
 implements it), with exact zeros where the sole is off the ground, each pose warm-started from
 the nearest of the recent solutions (a foot's own last one, in a simulation; the unperturbed
 pose, for a finite difference asked for after it), and identical poses of one call solved once
@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from coordinator.foot import OUTPUTS, FootLoads
+from coordinator.foot import FootLoads
 from coordinator.results import write_json
-from surrogate.core import FEJob, FESolveError, Solve
+from services.contract import OUTPUTS, FEJob, FESolveError, Solve, pose_key
 
 
 @dataclass
@@ -50,7 +50,7 @@ class DirectFE:
         contact = np.flatnonzero(self.in_contact(poses))
         distinct: dict[bytes, list[int]] = {}
         for i in contact:
-            distinct.setdefault(poses[i].tobytes(), []).append(int(i))
+            distinct.setdefault(pose_key(poses[i]), []).append(int(i))
         rows = list(distinct.values())
         jobs = [FEJob((float(poses[r[0], 0]), float(poses[r[0], 1])), self._nearest(poses[r[0]]))
                 for r in rows]  # fmt: skip

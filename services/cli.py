@@ -16,7 +16,7 @@ import signal
 import sys
 from collections.abc import Callable
 
-from workers import MESH_LEVELS
+from services.contract import MESH_LEVELS
 
 COMMAND_MODULES = (
     "services.commands",

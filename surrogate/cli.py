@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from services.cli import count, mesh_option, number
+from services.contract import OUTPUTS
 
 
 def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -141,16 +142,15 @@ def cmd_query(args: argparse.Namespace) -> int:
         )
         return 1
     body = res.body
-    names = ("force", "moment", "peak_pressure", "peak_von_mises")
     out = {
         "talus_height": args.y,
         "foot_angle": args.theta,
         "source": body["source"][0],
-        **dict(zip(names, map(float, body["values"][0]), strict=True)),
+        **dict(zip(OUTPUTS, map(float, body["values"][0]), strict=True)),
         # -1 on the wire: no fit (fewer than k_min points, or collinear neighbours)
         "loo_mse": {
             n: (v if v >= 0 else None)
-            for n, v in zip(names, map(float, body["loo_mse"][0]), strict=True)
+            for n, v in zip(OUTPUTS, map(float, body["loo_mse"][0]), strict=True)
         },
         "n_points": body["n_points"],
     }
@@ -159,7 +159,7 @@ def cmd_query(args: argparse.Namespace) -> int:
     else:
         print(f"source {out['source']}  ({out['n_points']} points in the database)")
         units = ("N", "N m", "Pa", "Pa")
-        for name, unit in zip(names, units, strict=True):
+        for name, unit in zip(OUTPUTS, units, strict=True):
             mse = out["loo_mse"][name]
             est = "no fit" if mse is None else f"{mse:.3g} {unit}^2"
             print(f"  {name:15s} {out[name]:14.6g} {unit:4s} LOO MSE {est}")

@@ -30,51 +30,17 @@ solved is again a function of the query and the database alone.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from services.contract import FEJob, FEResult, Solve, pose_key
 from surrogate.lazy import LazyLearner
 from surrogate.store import PointRecord, PointTable
 
 MAX_LOOKAHEAD = 64  # lookahead candidates per pose a query may carry
 SOURCE_DTYPE = "<U9"  # "surrogate" | "fe" | "exact"
-
-
-@dataclass(frozen=True)
-class FEJob:
-    """One FE solve to run: the pose and an optional warm-start state."""
-
-    pose: tuple[float, float]  # talus_height [m], foot_angle [rad]
-    warm_start: dict[str, np.ndarray] | None = None
-
-
-@dataclass(frozen=True)
-class FEResult:
-    """A finished FE solve."""
-
-    values: tuple[float, float, float, float]  # OUTPUTS order
-    seconds: float
-    newton_iterations: int
-    worker: str
-    state: dict[str, np.ndarray] | None = None
-
-
-class FESolveError(Exception):
-    """An FE solve failed for a pose (the runner's typed error is kept as `cause`)."""
-
-    def __init__(self, pose: tuple[float, float], kind: str, message: str) -> None:
-        super().__init__(
-            f"FE solve at talus_height={pose[0]!r} m, foot_angle={pose[1]!r} rad "
-            f"failed: {kind}: {message}"
-        )
-        self.pose = pose
-        self.kind = kind
-
-
-# solve(jobs) -> one FEResult or FESolveError per job, in job order.
-Solve = Callable[[Sequence[FEJob]], Sequence["FEResult | FESolveError"]]
 
 
 @dataclass(frozen=True)
@@ -225,8 +191,8 @@ class Surrogate:
         for row, pose in enumerate(
             self.learner.poses_at(np.arange(known, len(self.learner))), known
         ):
-            self._row_of.setdefault(_key(pose), row)
-        rows = np.array([self._row_of.get(_key(poses[i]), -1) for i in miss], dtype=np.int64)
+            self._row_of.setdefault(pose_key(pose), row)
+        rows = np.array([self._row_of.get(pose_key(poses[i]), -1) for i in miss], dtype=np.int64)
         same = rows >= 0
         values[miss[same]] = self.learner.values_at(rows[same])
         source[miss[same]] = "fe"
@@ -333,8 +299,3 @@ def lookahead_candidates(
     direction[moving] = rates[moving] / length[moving, None]  # pose per normalised L1 unit
     reach = spacing * np.arange(1, lookahead + 1)
     return poses[:, None, :] + reach[None, :, None] * direction[:, None, :]
-
-
-def _key(pose: np.ndarray) -> bytes:
-    """The bits of a pose, with -0.0 as 0.0 (equal poses, one key)."""
-    return (np.asarray(pose, dtype=np.float64) + 0.0).tobytes()

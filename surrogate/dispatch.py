@@ -27,10 +27,10 @@ from typing import Any
 
 import numpy as np
 
+from services.contract import FEJob, FEResult, FESolveError
 from services.keys import Keys
 from services.liveliness import watch
 from services.rpc import ERROR, OK, RpcResult, call
-from surrogate.core import FEJob, FEResult, FESolveError
 
 
 @dataclass

@@ -46,10 +46,10 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from services.contract import N_OUTPUTS
 from surrogate import kernel
 from surrogate.index import NeighbourIndex
 
-N_OUTPUTS = 4  # force, moment, peak_pressure, peak_von_mises (architecture.md OUTPUTS order)
 GATED = (0, 1)  # outputs whose error estimate decides FE: force and moment
 _MAX_CACHE = 200_000  # fits kept; a batch that would exceed it starts the cache afresh
 LINE_TOLERANCE = kernel.LINE_TOLERANCE  # on the line: within this x the points' extent along it

@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-OUTPUTS = ("force", "moment", "peak_pressure", "peak_von_mises")
+from services.contract import OUTPUTS
+
 _COLUMNS = (
     "talus_height",
     "foot_angle",

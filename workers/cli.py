@@ -8,7 +8,7 @@ import math
 import sys
 
 from services.cli import count, mesh_option, number
-from workers import MESH_LEVELS
+from services.contract import MESH_LEVELS, OUTPUTS, POSE
 
 
 def _nonzero(text: str) -> float:
@@ -224,7 +224,7 @@ def _sweep(args) -> int:
         print("fefarm fe sweep: no pose was solved; nothing written", file=sys.stderr)
         return 1
     path = Path(args.output)
-    cols = ["talus_height", "foot_angle", "force", "moment", "peak_pressure", "peak_von_mises"]
+    cols = [*POSE, *OUTPUTS]
     with path.open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow([*cols, "newton_iterations", "seconds"])

@@ -108,7 +108,7 @@ def test_squat_on_the_fe_foot():
     """The real FE foot (coarse mesh) as a job's initial state has it (DirectFE, warm-started
     from the nearest recent solution): still a static squat."""
     from coordinator.verify import DirectFE
-    from surrogate.core import FEResult
+    from services.contract import FEResult
     from workers.foot import FootModel
     from workers.foot.model import FootState
 

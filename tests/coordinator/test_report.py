@@ -15,6 +15,7 @@ from coordinator.results import (
     write_history,
     write_json,
 )
+from services.contract import OUTPUTS
 
 P = 4  # parameters: keeps the synthetic history small
 
@@ -71,13 +72,12 @@ def synthetic_run(run, iterations=3, with_verify=True):
         np.savez(
             run / "verify.npz", fe_t=t, fe_loads=loads, surrogate_t=t, surrogate_loads=loads * 1.01
         )
-        names = ("force", "moment", "peak_pressure", "peak_von_mises")
         write_json(
             run / "verify.json",
             {
                 "jump_height_difference": 1e-4,
-                "rms": dict.fromkeys(names, 0.5),
-                "rms_relative": dict.fromkeys(names, 0.004),
+                "rms": dict.fromkeys(OUTPUTS, 0.5),
+                "rms_relative": dict.fromkeys(OUTPUTS, 0.004),
             },
         )
     return calls

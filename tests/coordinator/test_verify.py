@@ -15,7 +15,7 @@ from coordinator.jobfile import parse_job  # noqa: E402
 from coordinator.model import Model  # noqa: E402
 from coordinator.results import write_json  # noqa: E402
 from coordinator.verify import DirectFE, verify_run  # noqa: E402
-from surrogate.core import FEResult, FESolveError  # noqa: E402
+from services.contract import FEResult, FESolveError  # noqa: E402
 
 
 class AnalyticSolve:

@@ -25,6 +25,7 @@ import pytest
 from fefarm_cli import FEFARM, failed, fefarm, printed_json
 
 from coordinator.results import read_history
+from services.contract import OUTPUTS
 
 pytestmark = pytest.mark.integration
 
@@ -39,8 +40,6 @@ dt = 3.4e-4
 [sqp]
 max_iterations = 1
 """
-
-LOADS = ("force", "moment", "peak_pressure", "peak_von_mises")
 
 
 def copy_database(src: Path, dst: Path) -> None:
@@ -119,8 +118,8 @@ def test_fefarm_verify_and_report_on_the_run(quick_run):
     assert printed_json(r.stdout) == out
     assert out["fe_solves"] > 0 and out["steps_compared"] > 0
     for group in ("rms", "peak", "rms_relative"):
-        assert all(math.isfinite(out[group][k]) for k in LOADS), out[group]
-    assert all(out["rms_relative"][k] < 0.1 for k in LOADS), out["rms_relative"]
+        assert all(math.isfinite(out[group][k]) for k in OUTPUTS), out[group]
+    assert all(out["rms_relative"][k] < 0.1 for k in OUTPUTS), out["rms_relative"]
     # the paper's criterion: the surrogate's jump within 1 mm of direct FE coupling
     assert abs(out["jump_height_difference"]) < 1e-3, out
     assert out["jump_height_difference"] == out["jump_height_surrogate"] - out["jump_height_fe"]
@@ -211,7 +210,7 @@ def test_up_query_answers_with_finite_loads_and_their_source(farm_up):
     out = json.loads(r.stdout)
     assert out["source"] in ("surrogate", "fe", "exact")
     assert (out["talus_height"], out["foot_angle"]) == (0.0695, 0.0)
-    assert all(math.isfinite(out[k]) for k in LOADS), out
+    assert all(math.isfinite(out[k]) for k in OUTPUTS), out
     assert out["force"] > 0  # 69.5 mm is inside the contact range: the foot carries load
     assert out["n_points"] > 0
 

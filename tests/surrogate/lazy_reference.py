@@ -12,7 +12,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from surrogate.lazy import GATED, N_OUTPUTS, FitStats, LazySettings, Prediction
+from services.contract import N_OUTPUTS
+from surrogate.lazy import GATED, FitStats, LazySettings, Prediction
 
 # Tree candidates beyond k, so a tie at the k-th distance rarely forces the brute-force fallback.
 _EXTRA = 4

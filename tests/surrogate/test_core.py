@@ -5,7 +5,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from surrogate.core import FEJob, FEResult, FESolveError, Surrogate, lookahead_candidates
+from services.contract import FEJob, FEResult, FESolveError
+from surrogate.core import Surrogate, lookahead_candidates
 from surrogate.lazy import LazyLearner, LazySettings
 from surrogate.store import Store
 

@@ -8,10 +8,10 @@ import time
 
 import pytest
 
+from services.contract import FEJob, FEResult, FESolveError
 from services.keys import Keys
 from services.liveliness import declare_ready
 from services.rpc import serve
-from surrogate.core import FEJob, FEResult, FESolveError
 from surrogate.dispatch import Dispatcher
 
 pytestmark = pytest.mark.integration

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from services.cli import main
+from services.contract import OUTPUTS
 from workers.foot import CHOKHANDRE_2012, FootModel
 
 
@@ -19,9 +20,7 @@ def test_fe_solve_json_matches_the_model(capsys):
     model = FootModel.from_level("coarse")
     sol = model.solve(0.0659, 0.0)
     assert out["fingerprint"] == model.fingerprint and out["converged"] is True
-    assert np.allclose(
-        [out[k] for k in ("force", "moment", "peak_pressure", "peak_von_mises")], sol.values
-    )
+    assert np.allclose([out[k] for k in OUTPUTS], sol.values)
 
 
 def test_fe_solve_takes_the_tissue_coefficients(capsys):
@@ -142,7 +141,7 @@ def test_fe_sweep_refuses_a_depth_that_is_not_a_whole_number(capsys):
     ],
 )
 def test_every_mesh_option_offers_the_meshers_levels(argv, capsys):
-    from workers import MESH_LEVELS
+    from services.contract import MESH_LEVELS
     from workers.foot.mesh import LEVELS
 
     assert tuple(LEVELS) == MESH_LEVELS  # the names the command lines offer are the mesher's

@@ -28,8 +28,6 @@ from .mesh import LEVELS, build_mesh
 from .outputs import talus_loads, von_mises
 from .solver import Config, Solver, SolverSettings, Stats
 
-OUTPUTS = ("force", "moment", "peak_pressure", "peak_von_mises")
-
 # Erdemir et al. 2006 mean heel-pad coefficients (ABAQUS first-order Ogden), docs/fe_foot.md
 ERDEMIR_2006 = Ogden(mu=16.45e3, alpha=6.82)
 # Chokhandre, Halloran, van den Bogert, Erdemir 2012 (J Biomech Eng 134:031002), a cadaver heel's
