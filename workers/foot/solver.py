@@ -141,6 +141,22 @@ def rotation(a: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+@dataclass
+class _Iteration:
+    """What one `Solver.newton` call carries from step to step."""
+
+    cfg: Config
+    ev: Evaluation
+    fac: Factor | None  # the factorised tangent kept for chord steps
+    sigma: float  # pseudo-time shift (relax=True)
+    res_prev: float | None = None  # residual norm before the last pseudo-time step
+    small: int = 0  # consecutive steps damped below 0.2
+    newton_steps: int = 0
+    chord_steps: int = 0
+    # a Newton step that converged this fast is followed by a chord step: skip its tangent
+    fast: bool = False
+
+
 class Solver:
     def __init__(
         self,
@@ -330,115 +346,174 @@ class Solver:
         where plain Newton on a shrinking pose increment stalls. max_damped: the settings' unless
         given."""
         s = self.settings
-        sigma, res_prev = s.relax_sigma, None
         fac = None if relax else _live(cfg.factor)
         ev = cfg.ev if cfg.ev is not None else self._evaluate(cfg, fac is None, st)
         if not ev.valid:
             return None
-        small = newton_steps = chord_steps = 0
-        # a Newton step that converged this fast is followed by a chord step: skip its tangent
-        fast = False
+        n = _Iteration(cfg, ev, fac, sigma=s.relax_sigma)
         while True:
             if time.perf_counter() > deadline:
                 raise TimeoutError
-            x = self.X + cfg.u.reshape(-1, 2)
-            gap = self.contact.gaps(x)
-            reaction = ev.R[self.contact_ydofs]
-            active = self.contact.next_active(cfg.active, reaction, gap)
-            _, r = self.phalanx_u(cfg.q)
-            res = self._residual(ev, active, r)
-            tol = self._scale(ev.R, active, s.rtol if rtol is None else rtol)
-            log.debug(
-                "newton |r|=%.3e tol=%.1e active %d (+%d -%d) argmax dof %d",
-                np.abs(res).max(),
-                tol,
-                active.sum(),
-                (active & ~cfg.active).sum(),
-                (cfg.active & ~active).sum(),
-                np.argmax(np.abs(res)),
-            )
-            if np.array_equal(active, cfg.active) and np.abs(res).max() <= tol:
-                cfg.ev, cfg.factor = ev, fac
-                return cfg
+            active, res, gap, tol = self._contact_residual(n.cfg, n.ev, rtol)
+            if np.array_equal(active, n.cfg.active) and np.abs(res).max() <= tol:
+                n.cfg.ev, n.cfg.factor = n.ev, n.fac
+                return n.cfg
             du = np.zeros(self.asm.ndof)
             du[self.contact_ydofs[active]] = -gap[active]
             m0 = res @ res
-            chord = fac is not None and chord_steps < s.max_chord and s.chord_rate > 0
-            if chord and np.array_equal(fac.active, active):
-                chord_steps += 1
-                dz = self._solve(fac, ev, cfg, du, st)
-                if dz is not None:
-                    trial = self._apply(cfg, dz, du, 1.0)
-                    trial.active = active
-                    tev = self._evaluate(trial, False, st)
-                    if tev.valid:
-                        _, rt = self.phalanx_u(trial.q)
-                        rr = self._residual(tev, active, rt)
-                        if rr @ rr <= s.chord_rate**2 * m0:
-                            st.chord_iterations += 1
-                            cfg, ev = trial, tev
-                            continue
-                log.debug("chord step rejected")
-            fac = None
-            if newton_steps >= (s.max_relax if relax else s.max_newton):
+            if self._chord_step(n, active, du, m0, st):
+                continue
+            n.fac = None
+            if n.newton_steps >= (s.max_relax if relax else s.max_newton):
                 return None
-            newton_steps += 1
+            n.newton_steps += 1
             st.newton_iterations += 1
-            ev = self._with_tangent(cfg, ev, st)
+            n.ev = self._with_tangent(n.cfg, n.ev, st)
             if relax:
-                rn = np.linalg.norm(res)
-                if res_prev is not None:
-                    ratio = rn / res_prev
-                    if ratio < 1.0:
-                        ratio = min(ratio, s.relax_fall)
-                    sigma = float(np.clip(sigma * ratio, 1e-9, 1e3))
-                res_prev = rn
-            step = Config(cfg.u, cfg.q, active, cfg.lam, cfg.pose)
-            fac = self._factorise(ev, step, active, st, shift=sigma if relax else 0.0)
-            dz = None if fac is None else self._solve(fac, ev, step, du, st)
+                self._follow_residual(n, res)
+            step = Config(n.cfg.u, n.cfg.q, active, n.cfg.lam, n.cfg.pose)
+            n.fac = self._factorise(n.ev, step, active, st, shift=n.sigma if relax else 0.0)
+            dz = None if n.fac is None else self._solve(n.fac, n.ev, step, du, st)
             if dz is None:
                 return None
             if relax:
-                fac = None  # a shifted tangent is no chord
-                trial = self._apply(cfg, dz, du, 1.0)
-                trial.active = active
-                tev = self._evaluate(trial, True, st)
-                if not tev.valid:  # too long a pseudo-time step
-                    sigma *= 10.0
-                    continue
-                cfg, ev = trial, tev
+                self._pseudo_time_step(n, dz, du, active, st)
                 continue
-            a, accepted = 1.0, None
-            for _ in range(8):
-                trial = self._apply(cfg, dz, du, a)
-                trial.active = active
-                tev = self._evaluate(trial, a == 1.0 and not fast, st)
-                if tev.valid:
-                    _, rt = self.phalanx_u(trial.q)
-                    rr = self._residual(tev, active, rt)
-                    m = rr @ rr
-                    if m <= (1 - 1e-4 * a) * m0 or m0 <= (10 * tol) ** 2:
-                        accepted, trial.ev = trial, tev
-                        break
-                    # minimiser of the quadratic through m(0), m'(0) = -2 m0 and m(a)
-                    a *= float(
-                        np.clip(
-                            m0 / (m - m0 + 2 * m0 * a) if m > m0 * (1 - 2 * a) else 0.5, 0.1, 0.5
-                        )
-                    )
-                else:
-                    a *= 0.5
-            log.debug("line search alpha=%g", a if accepted is not None else 0.0)
-            if accepted is None:
+            damped_limit = s.max_damped if max_damped is None else max_damped
+            if not self._damped_step(n, dz, du, active, m0, tol, damped_limit, st):
                 return None
-            # crawling with damped steps: a smaller pose increment is cheaper than more iterations
-            small = small + 1 if a < 0.2 else 0
-            if small >= (s.max_damped if max_damped is None else max_damped):
-                return None
-            fast = a == 1.0 and m <= s.chord_rate**2 * m0
-            if a < 1.0:
-                fac = None  # a damped step: the old tangent is a poor chord
-            cfg, ev = accepted, accepted.ev
+
+    def _contact_residual(
+        self, cfg: Config, ev: Evaluation, rtol: float | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """The contact active set at cfg, the reduced residual on it, the gaps and the
+        residual tolerance (rtol: the settings' unless given)."""
+        x = self.X + cfg.u.reshape(-1, 2)
+        gap = self.contact.gaps(x)
+        reaction = ev.R[self.contact_ydofs]
+        active = self.contact.next_active(cfg.active, reaction, gap)
+        _, r = self.phalanx_u(cfg.q)
+        res = self._residual(ev, active, r)
+        tol = self._scale(ev.R, active, self.settings.rtol if rtol is None else rtol)
+        log.debug(
+            "newton |r|=%.3e tol=%.1e active %d (+%d -%d) argmax dof %d",
+            np.abs(res).max(),
+            tol,
+            active.sum(),
+            (active & ~cfg.active).sum(),
+            (cfg.active & ~active).sum(),
+            np.argmax(np.abs(res)),
+        )
+        return active, res, gap, tol
+
+    def _chord_step(
+        self, n: _Iteration, active: np.ndarray, du: np.ndarray, m0: float, st: Stats
+    ) -> bool:
+        """A step with the kept factor n.fac, taken (True) if it cuts the residual norm by
+        chord_rate; only while the active set is the factor's."""
+        s = self.settings
+        chord = n.fac is not None and n.chord_steps < s.max_chord and s.chord_rate > 0
+        if not (chord and np.array_equal(n.fac.active, active)):
+            return False
+        n.chord_steps += 1
+        dz = self._solve(n.fac, n.ev, n.cfg, du, st)
+        if dz is not None:
+            trial = self._apply(n.cfg, dz, du, 1.0)
+            trial.active = active
+            tev = self._evaluate(trial, False, st)
+            if tev.valid:
+                _, rt = self.phalanx_u(trial.q)
+                rr = self._residual(tev, active, rt)
+                if rr @ rr <= s.chord_rate**2 * m0:
+                    st.chord_iterations += 1
+                    n.cfg, n.ev = trial, tev
+                    return True
+        log.debug("chord step rejected")
+        return False
+
+    def _follow_residual(self, n: _Iteration, res: np.ndarray) -> None:
+        """Switched evolution relaxation: the pseudo-time shift scales with the residual norm's
+        ratio to the previous one (its fall capped at relax_fall)."""
+        rn = np.linalg.norm(res)
+        if n.res_prev is not None:
+            ratio = rn / n.res_prev
+            if ratio < 1.0:
+                ratio = min(ratio, self.settings.relax_fall)
+            n.sigma = float(np.clip(n.sigma * ratio, 1e-9, 1e3))
+        n.res_prev = rn
+
+    def _pseudo_time_step(
+        self, n: _Iteration, dz: np.ndarray, du: np.ndarray, active: np.ndarray, st: Stats
+    ) -> None:
+        """The whole shifted step, unless an element inverts: then a shorter pseudo-time step
+        (a larger shift) from the same point."""
+        n.fac = None  # a shifted tangent is no chord
+        trial = self._apply(n.cfg, dz, du, 1.0)
+        trial.active = active
+        tev = self._evaluate(trial, True, st)
+        if not tev.valid:  # too long a pseudo-time step
+            n.sigma *= 10.0
+            return
+        n.cfg, n.ev = trial, tev
+
+    def _damped_step(
+        self,
+        n: _Iteration,
+        dz: np.ndarray,
+        du: np.ndarray,
+        active: np.ndarray,
+        m0: float,
+        tol: float,
+        max_damped: int,
+        st: Stats,
+    ) -> bool:
+        """The Newton step dz, shortened by the line search; False when the line search fails
+        or max_damped consecutive steps were damped below 0.2."""
+        accepted, a, m = self._line_search(n, dz, du, active, m0, tol, st)
+        log.debug("line search alpha=%g", a if accepted is not None else 0.0)
+        if accepted is None:
+            return False
+        # crawling with damped steps: a smaller pose increment is cheaper than more iterations
+        n.small = n.small + 1 if a < 0.2 else 0
+        if n.small >= max_damped:
+            return False
+        n.fast = a == 1.0 and m <= self.settings.chord_rate**2 * m0
+        if a < 1.0:
+            n.fac = None  # a damped step: the old tangent is a poor chord
+        n.cfg, n.ev = accepted, accepted.ev
+        return True
+
+    def _line_search(
+        self,
+        n: _Iteration,
+        dz: np.ndarray,
+        du: np.ndarray,
+        active: np.ndarray,
+        m0: float,
+        tol: float,
+        st: Stats,
+    ) -> tuple[Config | None, float, float]:
+        """Residual-norm line search along dz, rejecting inverted elements: (the accepted
+        point with its evaluation, or None; its step length; its squared residual norm)."""
+        a, m = 1.0, np.inf
+        for _ in range(8):
+            trial = self._apply(n.cfg, dz, du, a)
+            trial.active = active
+            tev = self._evaluate(trial, a == 1.0 and not n.fast, st)
+            if tev.valid:
+                _, rt = self.phalanx_u(trial.q)
+                rr = self._residual(tev, active, rt)
+                m = rr @ rr
+                if m <= (1 - 1e-4 * a) * m0 or m0 <= (10 * tol) ** 2:
+                    trial.ev = tev
+                    return trial, a, m
+                # minimiser of the quadratic through m(0), m'(0) = -2 m0 and m(a)
+                a *= float(
+                    np.clip(m0 / (m - m0 + 2 * m0 * a) if m > m0 * (1 - 2 * a) else 0.5, 0.1, 0.5)
+                )
+            else:
+                a *= 0.5
+        return None, a, m
 
     def _predict(
         self, cur: Config, prev: Config | None, pose: np.ndarray, ratio: float, st: Stats
