@@ -121,6 +121,107 @@ class _Cached:
         return [self.cache[k] for k in keys]
 
 
+class _Problem:
+    """SLSQP's view of the simulations: objective, envelope constraint and their gradients (one
+    finite-difference batch per iterate), and the iterates recorded as they are accepted."""
+
+    def __init__(
+        self,
+        sim: _Cached,
+        bounds: tuple[np.ndarray, np.ndarray],
+        fd_step: float,
+        start_iteration: int,
+        min_margin: float | None,
+        margin_slack: float,
+        progress: Callable[[Iterate, list[Call]], None] | None,
+        x0: np.ndarray,
+    ):
+        self.sim = sim
+        self.lo, self.hi = bounds
+        self.fd_step = fd_step
+        self.start_iteration = start_iteration
+        self.min_margin, self.margin_slack = min_margin, margin_slack
+        self.progress = progress
+        self.gradients: dict[bytes, np.ndarray] = {}  # SLSQP asks for the gradient at x0 twice
+        self.margin_gradients: dict[bytes, np.ndarray] = {}
+        self.t0 = time.perf_counter()
+        self.iterates: list[Iterate] = []
+        # the best iterate is the best feasible one (any, until one is feasible)
+        self.best_x, self.best_objective, self.best_feasible = x0.copy(), -np.inf, False
+
+    def fun(self, x: np.ndarray) -> float:
+        (c,) = self.sim.get(x[None, :], ["line"])
+        return -c.evaluation.objective
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        # SLSQP asks for a gradient only at accepted iterates (x0, then after each line
+        # search), so a new gradient request starts an iteration; its callback would be no
+        # use here, it fires on the line search's first trial point, accepted or not
+        key = x.tobytes()
+        if key not in self.gradients:
+            self.sim.iteration = self.start_iteration + len(self.gradients)
+            points = gradient_points(x, self.lo, self.hi, self.fd_step)
+            kinds = ["nominal"] + ["gradient"] * x.size
+            batch = self.sim.get(points, kinds)
+            f = np.array([c.evaluation.objective for c in batch])
+            g = np.array([c.evaluation.envelope_margin for c in batch])
+            steps = points[1 + np.arange(x.size), np.arange(x.size)] - x
+            self.gradients[key] = -(f[1:] - f[0]) / steps
+            self.margin_gradients[key] = (g[1:] - g[0]) / steps
+            self.record(x, self.sim.iteration)
+        return self.gradients[key].copy()
+
+    def margin(self, x: np.ndarray) -> float:
+        (c,) = self.sim.get(x[None, :], ["line"])
+        return c.evaluation.envelope_margin - self.min_margin - self.margin_slack
+
+    def margin_jac(self, x: np.ndarray) -> np.ndarray:
+        self.jac(x)
+        return self.margin_gradients[x.tobytes()].copy()
+
+    def record(self, x: np.ndarray, iteration: int) -> None:
+        (c,) = self.sim.get(x[None, :], ["line"])
+        e = c.evaluation
+        elapsed = time.perf_counter() - self.t0
+        it = Iterate(iteration, x.copy(), e.objective, c.index, len(self.sim.calls), elapsed)
+        self.iterates.append(it)
+        feasible = self.min_margin is None or e.envelope_margin >= self.min_margin
+        if (feasible, e.objective) > (self.best_feasible, self.best_objective):
+            self.best_x, self.best_objective, self.best_feasible = x.copy(), e.objective, feasible
+        if self.progress is not None:
+            self.progress(it, self.sim.calls)
+
+    def solve(self, x0: np.ndarray, ftol: float, max_iterations: int) -> tuple[bool, str]:
+        """SLSQP from x0: (success, message); a `Stop` from the progress callback ends it."""
+        try:
+            # the start point's nominal + perturbations as one batch, before SLSQP asks singly
+            self.jac(x0)
+            res = minimize(
+                self.fun,
+                x0,
+                jac=self.jac,
+                method="SLSQP",
+                bounds=list(zip(self.lo, self.hi, strict=True)),
+                constraints=[{"type": "ineq", "fun": self.margin, "jac": self.margin_jac}]
+                if self.min_margin is not None
+                else (),
+                options={
+                    "ftol": ftol,
+                    "maxiter": max(max_iterations - self.start_iteration, 1),
+                },
+            )
+            success, message = bool(res.success), str(res.message)
+            # SLSQP's last x has been simulated (its last function value); a converged run ends
+            # on it without a gradient, so it becomes the last iterate here
+            x_end = np.asarray(res.x, dtype=float)
+            if x_end.tobytes() != self.iterates[-1].x.tobytes():
+                self.sim.iteration = self.iterates[-1].iteration + 1
+                self.record(x_end, self.sim.iteration)
+        except Stop as stop:  # no further simulation: return the best iterate so far
+            success, message = False, f"stopped: {stop}"
+        return success, message
+
+
 def maximize(
     evaluate: Evaluate,
     x0: np.ndarray,
@@ -148,86 +249,21 @@ def maximize(
     if np.any(x0 < lo) or np.any(x0 > hi):
         raise ValueError("x0 lies outside the bounds")
     calls: list[Call] = []
-    sim = _Cached(evaluate, calls)
-    gradients: dict[bytes, np.ndarray] = {}  # SLSQP asks for the gradient at x0 twice
-    margin_gradients: dict[bytes, np.ndarray] = {}
-    t0 = time.perf_counter()
-    iterates: list[Iterate] = []
-    best = {"x": x0.copy(), "objective": -np.inf, "feasible": False}
-
-    def fun(x: np.ndarray) -> float:
-        (c,) = sim.get(x[None, :], ["line"])
-        return -c.evaluation.objective
-
-    def jac(x: np.ndarray) -> np.ndarray:
-        # SLSQP asks for a gradient only at accepted iterates (x0, then after each line
-        # search), so a new gradient request starts an iteration; its callback would be no
-        # use here, it fires on the line search's first trial point, accepted or not
-        key = x.tobytes()
-        if key not in gradients:
-            sim.iteration = start_iteration + len(gradients)
-            points = gradient_points(x, lo, hi, fd_step)
-            kinds = ["nominal"] + ["gradient"] * x.size
-            batch = sim.get(points, kinds)
-            f = np.array([c.evaluation.objective for c in batch])
-            g = np.array([c.evaluation.envelope_margin for c in batch])
-            steps = points[1 + np.arange(x.size), np.arange(x.size)] - x
-            gradients[key] = -(f[1:] - f[0]) / steps
-            margin_gradients[key] = (g[1:] - g[0]) / steps
-            record(x, sim.iteration)
-        return gradients[key].copy()
-
-    def margin(x: np.ndarray) -> float:
-        (c,) = sim.get(x[None, :], ["line"])
-        return c.evaluation.envelope_margin - min_margin - margin_slack
-
-    def margin_jac(x: np.ndarray) -> np.ndarray:
-        jac(x)
-        return margin_gradients[x.tobytes()].copy()
-
-    def record(x: np.ndarray, iteration: int) -> None:
-        (c,) = sim.get(x[None, :], ["line"])
-        e = c.evaluation
-        it = Iterate(
-            iteration, x.copy(), e.objective, c.index, len(calls), time.perf_counter() - t0
-        )
-        iterates.append(it)
-        # the best iterate is the best feasible one (any, until one is feasible)
-        feasible = min_margin is None or e.envelope_margin >= min_margin
-        if (feasible, e.objective) > (best["feasible"], best["objective"]):
-            best.update(x=x.copy(), objective=e.objective, feasible=feasible)
-        if progress is not None:
-            progress(it, calls)
-
-    try:
-        # the start point's nominal + perturbations as one batch, before SLSQP asks singly
-        jac(x0)
-        res = minimize(
-            fun,
-            x0,
-            jac=jac,
-            method="SLSQP",
-            bounds=list(zip(lo, hi, strict=True)),
-            constraints=[{"type": "ineq", "fun": margin, "jac": margin_jac}]
-            if min_margin is not None
-            else (),
-            options={
-                "ftol": ftol,
-                "maxiter": max(max_iterations - start_iteration, 1),
-            },
-        )
-        success, message = bool(res.success), str(res.message)
-        # SLSQP's last x has been simulated (its last function value); a converged run ends
-        # on it without a gradient, so it becomes the last iterate here
-        x_end = np.asarray(res.x, dtype=float)
-        if x_end.tobytes() != iterates[-1].x.tobytes():
-            sim.iteration = iterates[-1].iteration + 1
-            record(x_end, sim.iteration)
-    except Stop as stop:  # no further simulation: return the best iterate so far
-        success, message = False, f"stopped: {stop}"
+    problem = _Problem(
+        _Cached(evaluate, calls),
+        (lo, hi),
+        fd_step=fd_step,
+        start_iteration=start_iteration,
+        min_margin=min_margin,
+        margin_slack=margin_slack,
+        progress=progress,
+        x0=x0,
+    )
+    success, message = problem.solve(x0, ftol, max_iterations)
+    iterates = problem.iterates
     return Optimization(
-        x=best["x"],
-        objective=float(best["objective"]),
+        x=problem.best_x,
+        objective=float(problem.best_objective),
         iterations=iterates[-1].iteration if iterates else start_iteration,
         success=success,
         message=message,
