@@ -26,7 +26,7 @@ import numpy as np
 
 from coordinator.foot import ANGLE_ARM, EnvelopeClamp, FootLoads, envelope_margin
 from coordinator.jobfile import JobFileError, JobSpec, job_from_dict
-from coordinator.optimize import Call, Evaluation, Iterate, Stop, maximize
+from coordinator.optimize import Call, Evaluation, Iterate, Optimization, Stop, maximize
 from coordinator.results import (
     read_history,
     read_json,
@@ -161,19 +161,8 @@ def _same_job(run: Path, spec: JobSpec) -> bool:
     )
 
 
-def run_job(
-    spec: JobSpec,
-    farm: Farm,
-    run: Path,
-    *,
-    progress: Callable[[dict[str, Any]], None] = lambda u: None,
-    cancelled: Callable[[], bool] = lambda: False,
-) -> dict[str, Any]:
-    """Run (or resume) `spec` on `farm`, writing the results folder `run`; returns result.json."""
-    from coordinator.initial import cached_initial_state
-    from coordinator.model import Model
-    from coordinator.simulate import simulate
-
+def _open_run_folder(run: Path, spec: JobSpec) -> dict[str, Any] | None:
+    """Claim RUN for `spec` (writing its job.json): the checkpoint to resume from, if any."""
     run.mkdir(parents=True, exist_ok=True)
     if (run / "result.json").exists():
         raise RunFolderError(f"{run} already holds a finished run; choose another output folder")
@@ -184,133 +173,204 @@ def run_job(
         if (run / "checkpoint.json").exists():
             resume = read_json(run / "checkpoint.json")
     write_json(run / "job.json", spec.to_dict())
-    wall: dict[str, float] = dict(resume["wall_time"]) if resume else {}
-    t_start = time.perf_counter()
-    elapsed_before = sum(wall.get(k, 0.0) for k in PHASES)
+    return resume
 
-    def timed(phase: str, t0: float) -> None:
-        wall[phase] = wall.get(phase, 0.0) + time.perf_counter() - t0
 
-    def say(phase: str, **fields: Any) -> None:
-        size = farm.database_size()
-        progress({"phase": phase, "database_size": size, "max_iterations": spec.sqp.max_iterations,
-                  "elapsed": elapsed_before + time.perf_counter() - t_start, **fields})  # fmt: skip
+class _JobRun:
+    """One run (or resumption) of a job: its phases in order, the wall time of each, the
+    progress reports, and the history and checkpoint written after every SQP iteration."""
 
-    model = Model.from_preset(spec.model.preset)
-    check_against_model(spec, model)
-    t0 = time.perf_counter()
-    say("initial state")
-    # the static squat on direct FE, kept in RUN: a resumed job (and `fefarm verify`) reads it
-    init = cached_initial_state(model, farm.direct, run / "initial_state.npz")
-    timed("initial_state", t0)
+    def __init__(
+        self,
+        spec: JobSpec,
+        farm: Farm,
+        run: Path,
+        progress: Callable[[dict[str, Any]], None],
+        cancelled: Callable[[], bool],
+    ):
+        self.spec, self.farm, self.run = spec, farm, run
+        self.progress, self.cancelled = progress, cancelled
+        self.resume = _open_run_folder(run, spec)
+        self.wall: dict[str, float] = dict(self.resume["wall_time"]) if self.resume else {}
+        self.t_start = time.perf_counter()
+        self.elapsed_before = sum(self.wall.get(k, 0.0) for k in PHASES)
+        self.written_calls = 0  # of the optimiser's calls, those in the history
 
-    def lowest(theta: np.ndarray) -> np.ndarray:
-        return farm.lowest_talus_height(theta) + ENVELOPE_MARGIN
+    def timed(self, phase: str, t0: float) -> None:
+        self.wall[phase] = self.wall.get(phase, 0.0) + time.perf_counter() - t0
 
-    inset = ENVELOPE_MARGIN / ANGLE_ARM
-    lo, hi = farm.foot_angle_range
-    angles = (lo + inset, hi - inset)
+    def say(self, phase: str, **fields: Any) -> None:
+        size = self.farm.database_size()
+        elapsed = self.elapsed_before + time.perf_counter() - self.t_start
+        self.progress({"phase": phase, "database_size": size,
+                       "max_iterations": self.spec.sqp.max_iterations, "elapsed": elapsed,
+                       **fields})  # fmt: skip
 
-    def evaluate(X: np.ndarray) -> list[Evaluation]:
-        if cancelled():
+    def lowest(self, theta: np.ndarray) -> np.ndarray:
+        return self.farm.lowest_talus_height(theta) + ENVELOPE_MARGIN
+
+    def execute(self) -> dict[str, Any]:
+        from coordinator.initial import cached_initial_state
+        from coordinator.model import Model
+
+        self.model = Model.from_preset(self.spec.model.preset)
+        check_against_model(self.spec, self.model)
+        t0 = time.perf_counter()
+        self.say("initial state")
+        # the static squat on direct FE, kept in RUN: a resumed job (and `fefarm verify`) reads it
+        self.init = cached_initial_state(
+            self.model, self.farm.direct, self.run / "initial_state.npz"
+        )
+        self.timed("initial_state", t0)
+        inset = ENVELOPE_MARGIN / ANGLE_ARM
+        lo, hi = self.farm.foot_angle_range
+        self.angles = (lo + inset, hi - inset)
+        opt = self.optimise()
+        final_margin = self.final_simulation(opt)
+        t0 = time.perf_counter()
+        poses, values = self.farm.database()
+        np.savez_compressed(self.run / "database.npz", poses=poses, values=values)
+        self.timed("database_export", t0)
+        result = self.result(opt, final_margin, database_size=int(poses.shape[0]))
+        write_json(self.run / "result.json", result)
+        self.say("done", jump_height=opt.objective)
+        return json.loads(json.dumps(result))
+
+    def evaluate(self, X: np.ndarray) -> list[Evaluation]:
+        """The optimiser's simulations of X, clamped to the envelope, with their sources."""
+        from coordinator.simulate import simulate
+
+        if self.cancelled():
             raise Stop("cancelled")
-        tally = Tally(farm)
-        clamped = EnvelopeClamp(tally, lowest, angles)
-        res = simulate(model, X, clamped, init, dt=spec.simulation.dt)
-        wall["optimisation_foot_loads"] = wall.get("optimisation_foot_loads", 0.0) + tally.seconds
+        tally = Tally(self.farm)
+        clamped = EnvelopeClamp(tally, self.lowest, self.angles)
+        res = simulate(self.model, X, clamped, self.init, dt=self.spec.simulation.dt)
+        self.wall["optimisation_foot_loads"] = (
+            self.wall.get("optimisation_foot_loads", 0.0) + tally.seconds
+        )
         c = tally.counts(res.steps)
-        margin = envelope_margin(res.foot_poses, lowest, angles)
+        margin = envelope_margin(res.foot_poses, self.lowest, self.angles)
         return [
             Evaluation(float(res.jump_height[i]), int(c[i, 0]), int(c[i, 1]), int(c[i, 2]),
                        float(margin[i]))
             for i in range(X.shape[0])
         ]  # fmt: skip
 
-    if resume:
-        x_start, start_iteration = np.asarray(resume["x"]), int(resume["iteration"])
-        call_offset, initial_height = int(resume["call"]), float(resume["initial_jump_height"])
-        database_start = int(resume["database_start"])
-        truncate_history(run, calls_before=call_offset, iterations_before=start_iteration)
-    else:
-        x_start, start_iteration, call_offset = np.asarray(spec.excitation.initial), 0, 0
-        initial_height = float("nan")
-        database_start = farm.database_size()
-        truncate_history(run, calls_before=0, iterations_before=0)
-    written = {"calls": 0}
-    t_opt = time.perf_counter()
+    def start_point(self) -> tuple[np.ndarray, int]:
+        """The SQP start and its iteration number: the checkpoint's, or the job's initial guess;
+        the history is cut back to it."""
+        resume = self.resume
+        if resume:
+            x_start, start_iteration = np.asarray(resume["x"]), int(resume["iteration"])
+            self.call_offset = int(resume["call"])
+            self.initial_height = float(resume["initial_jump_height"])
+            self.database_start = int(resume["database_start"])
+            truncate_history(
+                self.run, calls_before=self.call_offset, iterations_before=start_iteration
+            )
+        else:
+            x_start, start_iteration = np.asarray(self.spec.excitation.initial), 0
+            self.call_offset, self.initial_height = 0, float("nan")
+            self.database_start = self.farm.database_size()
+            truncate_history(self.run, calls_before=0, iterations_before=0)
+        return x_start, start_iteration
 
-    def on_iterate(it: Iterate, calls: list[Call]) -> None:
-        nonlocal initial_height
+    def optimise(self) -> Optimization:
+        """SQP over the excitations; the history holds every simulation it asked for."""
+        x_start, start_iteration = self.start_point()
+        self.t_opt = time.perf_counter()
+        sqp = self.spec.sqp
+        opt = maximize(
+            self.evaluate,
+            x_start,
+            self.spec.excitation.lower,
+            self.spec.excitation.upper,
+            ftol=sqp.ftol,
+            fd_step=sqp.fd_step,
+            max_iterations=sqp.max_iterations,
+            progress=self.on_iterate,
+            start_iteration=start_iteration,
+            min_margin=0.0,
+            margin_slack=sqp.margin_slack,
+        )
+        self.timed("optimisation", self.t_opt)
+        if self.cancelled():
+            raise JobCancelled(opt.message)
+        # the simulations after the last iterate (SLSQP's final line search) join the history
+        tail = [
+            replace(c, index=c.index + self.call_offset) for c in opt.calls[self.written_calls :]
+        ]
+        write_history(self.run, tail, [], append=True)
+        return opt
+
+    def on_iterate(self, it: Iterate, calls: list[Call]) -> None:
+        """After an SQP iteration: its simulations into the history, a checkpoint, a report."""
         if it.iteration == 0:
-            initial_height = it.objective
-        new_calls = [replace(c, index=c.index + call_offset) for c in calls[written["calls"] :]]
-        it = replace(it, call=it.call + call_offset, calls=it.calls + call_offset)
-        write_history(run, new_calls, [it], append=True)
-        written["calls"] = len(calls)
+            self.initial_height = it.objective
+        offset = self.call_offset
+        new_calls = [replace(c, index=c.index + offset) for c in calls[self.written_calls :]]
+        it = replace(it, call=it.call + offset, calls=it.calls + offset)
+        write_history(self.run, new_calls, [it], append=True)
+        self.written_calls = len(calls)
         h_fe = sum(c.evaluation.fe_calls for c in new_calls)
         h_all = sum(c.evaluation.fe_calls + c.evaluation.surrogate_hits for c in new_calls)
-        phase_wall = dict(wall, optimisation=wall.get("optimisation", 0.0)
-                          + time.perf_counter() - t_opt)  # fmt: skip
-        write_json(run / "checkpoint.json", {
+        phase_wall = dict(self.wall, optimisation=self.wall.get("optimisation", 0.0)
+                          + time.perf_counter() - self.t_opt)  # fmt: skip
+        write_json(self.run / "checkpoint.json", {
             "x": [float(v) for v in it.x], "iteration": it.iteration, "call": it.call,
-            "objective": it.objective, "initial_jump_height": initial_height,
-            "database_start": database_start,
+            "objective": it.objective, "initial_jump_height": self.initial_height,
+            "database_start": self.database_start,
             "wall_time": phase_wall})  # fmt: skip
-        say("optimisation", iteration=it.iteration, jump_height=it.objective, calls=it.calls,
-            fe_percent=100.0 * h_fe / max(h_all, 1))  # fmt: skip
+        self.say("optimisation", iteration=it.iteration, jump_height=it.objective,
+                 calls=it.calls, fe_percent=100.0 * h_fe / max(h_all, 1))  # fmt: skip
 
-    opt = maximize(
-        evaluate,
-        x_start,
-        spec.excitation.lower,
-        spec.excitation.upper,
-        ftol=spec.sqp.ftol,
-        fd_step=spec.sqp.fd_step,
-        max_iterations=spec.sqp.max_iterations,
-        progress=on_iterate,
-        start_iteration=start_iteration,
-        min_margin=0.0,
-        margin_slack=spec.sqp.margin_slack,
-    )
-    timed("optimisation", t_opt)
-    if cancelled():
-        raise JobCancelled(opt.message)
-    # the simulations after the last iterate (SLSQP's final line search) join the history
-    tail = [replace(c, index=c.index + call_offset) for c in opt.calls[written["calls"] :]]
-    write_history(run, tail, [], append=True)
+    def final_simulation(self, opt: Optimization) -> float:
+        """The optimum simulated once more for its trajectories: its envelope margin [m]."""
+        from coordinator.simulate import simulate
 
-    t0 = time.perf_counter()
-    say("final simulation", jump_height=opt.objective)
-    final = simulate(
-        model, opt.x[None, :], EnvelopeClamp(farm, lowest, angles), init,
-        dt=spec.simulation.dt,
-    )  # fmt: skip
-    final_margin = float(envelope_margin(final.foot_poses, lowest, angles)[0])
-    final.save_npz(run / "trajectories.npz")
-    timed("final_simulation", t0)
-    t0 = time.perf_counter()
-    poses, values = farm.database()
-    np.savez_compressed(run / "database.npz", poses=poses, values=values)
-    timed("database_export", t0)
-    # phases add up to the total; optimisation_foot_loads is the part of optimisation spent
-    # waiting for foot loads (surrogate, transport and FE), the rest is dynamics and SQP
-    wall.update({f"foot_loads_{k}": v for k, v in farm.foot_load_seconds().items()})
-    wall["total"] = sum(wall.get(k, 0.0) for k in PHASES)
-    result = summary(
-        job=spec.to_dict(),
-        x=opt.x,
-        jump_height=opt.objective,
-        initial_jump_height=initial_height,
-        iterations=opt.iterations,
-        success=opt.success,
-        message=opt.message,
-        history=read_history(run),
-        database_size=int(poses.shape[0]),
-        database_start=database_start,
-        wall_time=wall,
-    )
-    result["envelope_margin"] = final_margin
-    result["fe_usage"] = farm.fe_usage()
-    write_json(run / "result.json", result)
-    say("done", jump_height=opt.objective)
-    return json.loads(json.dumps(result))
+        t0 = time.perf_counter()
+        self.say("final simulation", jump_height=opt.objective)
+        final = simulate(
+            self.model, opt.x[None, :], EnvelopeClamp(self.farm, self.lowest, self.angles),
+            self.init, dt=self.spec.simulation.dt,
+        )  # fmt: skip
+        final_margin = float(envelope_margin(final.foot_poses, self.lowest, self.angles)[0])
+        final.save_npz(self.run / "trajectories.npz")
+        self.timed("final_simulation", t0)
+        return final_margin
+
+    def result(self, opt: Optimization, final_margin: float, database_size: int) -> dict[str, Any]:
+        """result.json's content."""
+        wall = self.wall
+        # phases add up to the total; optimisation_foot_loads is the part of optimisation spent
+        # waiting for foot loads (surrogate, transport and FE), the rest is dynamics and SQP
+        wall.update({f"foot_loads_{k}": v for k, v in self.farm.foot_load_seconds().items()})
+        wall["total"] = sum(wall.get(k, 0.0) for k in PHASES)
+        result = summary(
+            job=self.spec.to_dict(),
+            x=opt.x,
+            jump_height=opt.objective,
+            initial_jump_height=self.initial_height,
+            iterations=opt.iterations,
+            success=opt.success,
+            message=opt.message,
+            history=read_history(self.run),
+            database_size=database_size,
+            database_start=self.database_start,
+            wall_time=wall,
+        )
+        result["envelope_margin"] = final_margin
+        result["fe_usage"] = self.farm.fe_usage()
+        return result
+
+
+def run_job(
+    spec: JobSpec,
+    farm: Farm,
+    run: Path,
+    *,
+    progress: Callable[[dict[str, Any]], None] = lambda u: None,
+    cancelled: Callable[[], bool] = lambda: False,
+) -> dict[str, Any]:
+    """Run (or resume) `spec` on `farm`, writing the results folder `run`; returns result.json."""
+    return _JobRun(spec, farm, run, progress, cancelled).execute()
