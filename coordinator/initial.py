@@ -66,6 +66,21 @@ def posture(model: Model, joint_angles: np.ndarray, pose: np.ndarray) -> np.ndar
     return q
 
 
+def _pose_step(r: np.ndarray, r0: np.ndarray, free: bool) -> np.ndarray:
+    """The Newton step in the pose (ankle y, foot angle) from the scaled residual r0 and the
+    residuals r at the perturbed poses, within the step limits (free: the foot angle is solved
+    too)."""
+    if free:
+        jac = np.stack(((r[0] - r0) / STEP_Y, (r[1] - r0) / STEP_THETA), axis=1)
+    else:
+        jac = np.array([[(r[0, 0] - r0[0]) / STEP_Y]])
+    if abs(np.linalg.det(jac)) < 1e-12:  # not in contact yet: push the feet down
+        return np.array([-MAX_MOVE_Y, 0.0])
+    s = np.zeros(2)
+    s[: len(r0)] = -np.linalg.solve(jac, r0)
+    return s / max(abs(s[0]) / MAX_MOVE_Y, abs(s[1]) / MAX_MOVE_THETA, 1.0)
+
+
 def static_equilibrium(
     model: Model,
     foot: FootLoads,
@@ -130,17 +145,7 @@ def static_equilibrium(
             dres = residuals(rows, trial)
             start = np.concatenate(([0], np.cumsum(width)))
             for k, (i, r0) in enumerate(newton):
-                r = dres[start[k] : start[k + 1]]
-                if free[i]:
-                    jac = np.stack(((r[0] - r0) / STEP_Y, (r[1] - r0) / STEP_THETA), axis=1)
-                else:
-                    jac = np.array([[(r[0, 0] - r0[0]) / STEP_Y]])
-                if abs(np.linalg.det(jac)) < 1e-12:  # not in contact yet: push the feet down
-                    step[i] = (-MAX_MOVE_Y, 0.0)
-                else:
-                    s = np.zeros(2)
-                    s[: len(r0)] = -np.linalg.solve(jac, r0)
-                    step[i] = s / max(abs(s[0]) / MAX_MOVE_Y, abs(s[1]) / MAX_MOVE_THETA, 1.0)
+                step[i] = _pose_step(dres[start[k] : start[k + 1]], r0, free[i])
                 pose[i] = pose[i] + step[i]
         if not todo.any():
             return posture(model, joint_angles, pose), calls, it

@@ -21,26 +21,28 @@ def _nonzero(text: str) -> float:
     return v
 
 
+def _model_options(p) -> None:
+    """--mesh, --mu and --alpha: the FE foot model a command solves."""
+    mesh_option(p, "FE mesh level")
+    # the tissue's first-order Ogden coefficients (ABAQUS form); another material is
+    # another model, with its own fingerprint
+    p.add_argument(
+        "--mu",
+        type=number(),
+        help="tissue initial shear modulus [Pa] (default: ERDEMIR_2006's)",
+    )
+    p.add_argument(
+        "--alpha",
+        type=_nonzero,
+        help="tissue Ogden exponent [-] (default: ERDEMIR_2006's)",
+    )
+
+
 def register(sub, common) -> None:
     fe = sub.add_parser(
         "fe", help="FE foot model: solve, standing, sweep, show, mesh (no services)"
     )
     fes = fe.add_subparsers(dest="fe_command", required=True, metavar="FE_COMMAND")
-
-    def level(p):
-        mesh_option(p, "FE mesh level")
-        # the tissue's first-order Ogden coefficients (ABAQUS form); another material is
-        # another model, with its own fingerprint
-        p.add_argument(
-            "--mu",
-            type=number(),
-            help="tissue initial shear modulus [Pa] (default: ERDEMIR_2006's)",
-        )
-        p.add_argument(
-            "--alpha",
-            type=_nonzero,
-            help="tissue Ogden exponent [-] (default: ERDEMIR_2006's)",
-        )
 
     p = fes.add_parser("solve", help="one FE solve at a pose")
     p.add_argument("--y", type=float, required=True, help="talus_height [m]")
@@ -52,7 +54,7 @@ def register(sub, common) -> None:
         default=30.0,
         help="seconds before the solve gives up (%(default)s)",
     )
-    level(p)
+    _model_options(p)
     p.set_defaults(handler=_solve)
 
     p = fes.add_parser(
@@ -67,7 +69,7 @@ def register(sub, common) -> None:
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("-o", "--output", help="also write a PNG of the deformed foot")
-    level(p)
+    _model_options(p)
     p.set_defaults(handler=_standing)
 
     p = fes.add_parser("sweep", help="grid of poses -> CSV + PNG of the four outputs")
@@ -88,7 +90,7 @@ def register(sub, common) -> None:
     p.add_argument(
         "-o", "--output", default="fe_sweep.csv", help="CSV path (PNG written beside it)"
     )
-    level(p)
+    _model_options(p)
     p.set_defaults(handler=_sweep)
 
     p = fes.add_parser("show", help="solve one pose, write a PNG (and VTU) of the deformed foot")
@@ -96,12 +98,12 @@ def register(sub, common) -> None:
     p.add_argument("--theta", type=float, required=True, help="foot_angle [rad]")
     p.add_argument("-o", "--output", default="foot.png", help="PNG path (%(default)s)")
     p.add_argument("--vtk", help="also write the fields to this .vtu file")
-    level(p)
+    _model_options(p)
     p.set_defaults(handler=_show)
 
     p = fes.add_parser("mesh", help="print mesh sizes and DOFs per level (or write a mesh NPZ)")
     p.add_argument("-o", "--output", help="write p, t, material of --mesh to this .npz")
-    level(p)
+    _model_options(p)
     p.set_defaults(handler=_mesh)
 
 
