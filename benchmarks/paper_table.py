@@ -28,13 +28,10 @@ sys.path.insert(0, str(ROOT))
 
 
 def run_everything(job: Path, run: Path, workers: int, verify: bool) -> dict:
+    from coordinator.client import client_session, submit_and_watch
+    from coordinator.embedded import start_farm
+    from coordinator.farm import surrogate_farm
     from coordinator.jobfile import load_job
-    from coordinator.service import (
-        _client_session,
-        start_farm,
-        submit_and_watch,
-        surrogate_farm,
-    )
     from coordinator.verify import verify_run
     from services.keys import Keys
     from services.rpc import gather
@@ -58,7 +55,7 @@ def run_everything(job: Path, run: Path, workers: int, verify: bool) -> dict:
             if submit_and_watch(args) != 0:
                 raise SystemExit("the job did not finish; see services.log")
             extra["job_wall_s"] = time.perf_counter() - t0
-            with _client_session(args) as session:
+            with client_session(args) as session:
                 keys = Keys(ns)
                 st = [r.body for r in gather(session, keys.status_glob, timeout=5.0) if r.ok]
                 fe = [b for b in st if b.get("role") == "worker"]

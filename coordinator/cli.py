@@ -13,11 +13,8 @@ verify       the optimum of a run simulated with FE at every step (direct coupli
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from pathlib import Path
-from typing import Any
 
 from services.cli import count
 
@@ -55,6 +52,10 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     p.set_defaults(handler=_verify)
 
 
+# each handler imports its module when it runs: `fefarm run` loads the FE model, the surrogate
+# client and Zenoh (1.8 s on this machine against 0.3 s for this module), `fefarm --help` none
+
+
 def _coordinator(args: argparse.Namespace) -> int:
     from coordinator.service import cmd_coordinator
 
@@ -62,13 +63,13 @@ def _coordinator(args: argparse.Namespace) -> int:
 
 
 def _submit(args: argparse.Namespace) -> int:
-    from coordinator.service import submit_and_watch
+    from coordinator.client import submit_and_watch
 
     return submit_and_watch(args)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from coordinator.service import run_embedded
+    from coordinator.embedded import run_embedded
 
     return run_embedded(args)
 
@@ -88,57 +89,6 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _verify(args: argparse.Namespace) -> int:
-    from coordinator.service import verify_embedded
+    from coordinator.embedded import verify_embedded
 
     return verify_embedded(args)
-
-
-class ProgressLine:
-    """One status line, rewritten in place on a terminal, one line per update otherwise."""
-
-    def __init__(self, out=None, min_interval: float = 0.5):
-        self.out = out or sys.stdout
-        self.tty = self.out.isatty()
-        self.min_interval = min_interval
-        self._last = 0.0
-        self._text = ""
-
-    @staticmethod
-    def format(u: dict[str, Any]) -> str:
-        parts = [f"{u.get('state', '?')}/{u.get('phase', '?')}"]
-        if "iteration" in u:
-            parts.append(f"iteration {u['iteration']}/{u.get('max_iterations', '?')}")
-        if u.get("jump_height") is not None:
-            parts.append(f"jump {100 * u['jump_height']:.2f} cm")
-        if u.get("fe_percent") is not None:
-            parts.append(f"FE {u['fe_percent']:.2f} %")
-        if "database_size" in u:
-            parts.append(f"db {u['database_size']}")
-        if "calls" in u:
-            parts.append(f"{u['calls']} sims")
-        if "elapsed" in u:
-            m, s = divmod(int(u["elapsed"]), 60)
-            parts.append(f"{m:02d}:{s:02d}")
-        return " | ".join(parts)
-
-    def show(self, update: dict[str, Any], force: bool = False) -> None:
-        now = time.monotonic()
-        text = self.format(update)
-        if text == self._text or (not force and now - self._last < self.min_interval):
-            return
-        self._last, self._text = now, text
-        if self.tty:
-            self.out.write("\r\x1b[2K" + text)
-        else:
-            self.out.write(text + "\n")
-        self.out.flush()
-
-    def end(self) -> None:
-        if self.tty and self._text:
-            self.out.write("\n")
-            self.out.flush()
-
-
-def print_result(result: dict[str, Any], as_json: bool) -> None:
-    if as_json:
-        print(json.dumps(result, indent=2, sort_keys=True))

@@ -13,7 +13,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from test_job import AnalyticFarm  # noqa: E402
 
-from coordinator.service import Coordinator, JobBook, watch_job  # noqa: E402
+from coordinator.client import watch_job  # noqa: E402
+from coordinator.jobbook import JobBook  # noqa: E402
+from coordinator.service import Coordinator  # noqa: E402
 from services.rpc import call  # noqa: E402
 from services.runtime import Service  # noqa: E402
 

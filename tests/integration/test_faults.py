@@ -374,7 +374,7 @@ def submit(session, ns: str, run, iterations: int) -> str:
 
 
 def finished(session, ns: str, job_id: str) -> dict:
-    from coordinator.service import watch_job
+    from coordinator.client import watch_job
 
     final = watch_job(session, Keys(ns), job_id, lambda u: None)
     assert final["state"] == "done", final
@@ -417,8 +417,8 @@ def test_optimisation_with_a_worker_killed_gives_the_undisturbed_result(
 def test_coordinator_sigterm_mid_job_exits_zero_and_the_job_resumes(
     spawn, session, namespace, tmp_path
 ) -> None:
+    from coordinator.client import watch_job
     from coordinator.results import read_history
-    from coordinator.service import watch_job
 
     _, _, coordinator = job_farm(spawn, session, tmp_path)
     job_id = submit(session, namespace, tmp_path, iterations=2)

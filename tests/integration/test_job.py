@@ -11,9 +11,9 @@ import time
 import numpy as np
 import pytest
 
+from coordinator.client import watch_job
 from coordinator.report import make_report
 from coordinator.results import read_history
-from coordinator.service import watch_job
 from services.keys import Keys
 from services.rpc import call
 

@@ -216,7 +216,7 @@ def test_up_query_answers_with_finite_loads_and_their_source(farm_up):
 
 
 def test_up_refuses_a_job_for_another_mesh_naming_both(farm_up):
-    # the coordinator's cross-check of job and farm (coordinator.service.surrogate_farm),
+    # the coordinator's cross-check of job and farm (coordinator.farm.surrogate_farm),
     # reached through a real surrogate that runs the coarse mesh
     write_job(farm_up.home, mesh="default", name="default.toml")
     r = fefarm("submit", "default.toml", "--output", "runs/wrong-mesh", *on(farm_up),

@@ -10,7 +10,8 @@ import sys
 import pytest
 from threadpoolctl import threadpool_info
 
-from coordinator.service import cmd_coordinator, verify_embedded
+from coordinator.embedded import verify_embedded
+from coordinator.service import cmd_coordinator
 from services import runtime
 from surrogate.service import cmd_surrogate
 from workers.service import cmd_worker

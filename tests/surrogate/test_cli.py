@@ -41,8 +41,8 @@ def test_db_info_and_export_refuse_a_missing_file_and_create_none(tmp_path, caps
 def test_a_jobs_surrogate_settings_reach_the_service(tmp_path) -> None:
     """`fefarm run` starts the surrogate with the job's settings: k range, tolerances,
     statistic and preset survive the command line exactly."""
+    from coordinator.embedded import surrogate_args
     from coordinator.jobfile import parse_job
-    from coordinator.service import surrogate_args
     from services.cli import build_parser
     from surrogate.service import settings_from_args
 
