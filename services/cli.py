@@ -1,7 +1,8 @@
 """The `fefarm` command line: one entry point, one sub-command per role.
 
-Each package contributes its sub-commands through a module with a `register(subparsers, common)`
-function (listed in COMMAND_MODULES); `common` is the parent parser that carries `--connect` and
+Each package contributes its sub-commands through a `register(subparsers, common)` function,
+declared as an entry point of the group COMMANDS_GROUP in pyproject.toml (so this package names
+none of them); `common` is the parent parser that carries `--connect` and
 `--namespace`, so every sub-command accepts them. Command modules import heavy dependencies inside
 their handlers, so `fefarm --help` stays fast.
 """
@@ -10,21 +11,15 @@ from __future__ import annotations
 
 import argparse
 import faulthandler
-import importlib
 import math
 import signal
 import sys
 from collections.abc import Callable
+from importlib.metadata import entry_points
 
 from services.contract import MESH_LEVELS
 
-COMMAND_MODULES = (
-    "services.commands",
-    "surrogate.cli",
-    "workers.service",
-    "workers.cli",
-    "coordinator.cli",
-)
+COMMANDS_GROUP = "fefarm.commands"
 
 
 def number(low: float = 0.0, *, strict: bool = True) -> Callable[[str], float]:
@@ -87,8 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fefarm", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     common = common_parser()
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub, common)
+    for command in sorted(entry_points(group=COMMANDS_GROUP), key=lambda e: e.name):
+        command.load()(sub, common)
     return parser
 
 
