@@ -28,6 +28,7 @@ import qdldl
 from fe_solve import FRACTION, THETAS, ball_height
 from machine import describe
 
+from services.contract import MESH_LEVELS
 from workers.foot import FootModel, reduced
 from workers.foot import solver as fe_solver
 from workers.foot.reduced import SymmetricOrdering
@@ -205,4 +206,4 @@ def main(levels: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or ["coarse", "default", "fine"])
+    main(sys.argv[1:] or list(MESH_LEVELS))

@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from services.contract import OUTPUTS
+from services.contract import MESH_LEVELS, OUTPUTS
 from workers.foot import FootModel
 
 # (name, foot_angle [rad], heel/ball indentation [m])
@@ -24,7 +24,7 @@ def ball_height(model: FootModel, theta: float, d: float) -> float:
     return float(y0 + model.indentation([[y0, theta]], toes=False)[0] - d)
 
 
-def main(levels=("coarse", "default", "fine")) -> dict:
+def main(levels=MESH_LEVELS) -> dict:
     out: dict = {}
     for lv in levels:
         model = FootModel.from_level(lv)
@@ -64,4 +64,4 @@ def main(levels=("coarse", "default", "fine")) -> dict:
 
 
 if __name__ == "__main__":
-    main(tuple(sys.argv[1:]) or ("coarse", "default", "fine"))
+    main(tuple(sys.argv[1:]) or MESH_LEVELS)
