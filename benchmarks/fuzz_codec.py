@@ -7,10 +7,14 @@ Every case must decode to a dict or raise a typed CodecError; anything else is a
 import argparse
 import collections
 import json
+import sys
 import time
+from pathlib import Path
 
-from services.codec import CodecError, unpack
-from services.fuzz import cases
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "services"))
+from fuzz import cases  # noqa: E402
+
+from services.codec import CodecError, unpack  # noqa: E402
 
 
 def main() -> int:

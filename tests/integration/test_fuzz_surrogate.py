@@ -9,9 +9,9 @@ import time
 
 import numpy as np
 import pytest
+from fuzz import cases
 
 from services.codec import unpack
-from services.fuzz import cases
 from services.keys import Keys
 from services.rpc import ENCODING, call
 

@@ -5,9 +5,9 @@ benchmarks/fuzz_codec.py --cases 200000."""
 import collections
 
 import pytest
+from fuzz import KINDS, cases
 
 from services.codec import CodecError, array, field, unpack
-from services.fuzz import KINDS, cases
 from services.rpc import ENCODING, call, serve, wait_for_server
 
 CODEC_CASES = 4000

@@ -1,4 +1,5 @@
-"""A seeded generator of hostile messages, for the fuzz test and benchmarks/fuzz_codec.py.
+"""A seeded generator of hostile messages, for the fuzz tests and benchmarks/fuzz_codec.py (test
+support: it lives with the tests, not in a production package).
 
 `cases(seed, n)` yields `(kind, payload_bytes)`; every kind is a way a message can be wrong (or,
 for "valid", right): random bytes, truncations and bit flips of valid messages, random msgpack
