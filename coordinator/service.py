@@ -171,7 +171,7 @@ class Coordinator:
 def cmd_coordinator(args: argparse.Namespace) -> int:
     one_blas_thread()
 
-    with Service(args, role="coordinator") as svc:
+    with Service.from_args(args, "coordinator") as svc:
         book = JobBook(Path(args.state_dir) / f"jobs-{args.namespace}.json")
         dispatchers: dict[str, Dispatcher] = {}
 

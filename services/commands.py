@@ -80,7 +80,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     from services.runtime import Service
 
     listen = args.listen or [DEFAULT_ENDPOINT]
-    with Service(args, role="router", mode="router", listen=listen) as svc:
+    with Service.from_args(args, "router", mode="router", listen=listen) as svc:
         endpoints = _router_state(svc.session).get("locators", [])
 
         def report() -> dict[str, Any]:

@@ -1,6 +1,6 @@
 """The life of a fefarm service process, in one place.
 
-    with Service(args, role="worker", lease_ms=WORKER_LEASE_MS) as svc:   # opens the session
+    with Service.from_args(args, "worker", lease_ms=WORKER_LEASE_MS) as svc:  # opens the session
         svc.serve(svc.keys.worker_solve(svc.id), solve_handler)           # queryables first
         svc.serve_status(lambda: {"jobs": n_done})                       # …/status/<role>/<id>
         svc.ready(token=svc.keys.worker_token(svc.id), extra={"key": ...})  # token + READY line
@@ -9,10 +9,11 @@
     # the query being handled finishes and is answered, then the session closes. Exit code 0.
 
 `fefarm router` is a Service too (mode="router", listen=[...]).
-`args` is the argparse namespace of a sub-command built on `services.cli.common_parser()`
-(`--connect`, `--namespace`, `--security`). Services wait for the router (retry forever, saying so
-once on stderr), so they can start before it (compose) and survive its restart; a SIGTERM or
-Ctrl-C while waiting ends the process with exit code 0.
+`Service(role, namespace=..., connect=[...], security=FILE)` takes plain values;
+`Service.from_args(args, role)` reads them from the argparse namespace of a sub-command built on
+`services.cli.common_parser()` (`--connect`, `--namespace`, `--security`). Services wait for the
+router (retry forever, saying so once on stderr), so they can start before it (compose) and
+survive its restart; a SIGTERM or Ctrl-C while waiting ends the process with exit code 0.
 """
 
 from __future__ import annotations
@@ -94,9 +95,11 @@ class Service:
 
     def __init__(
         self,
-        args: argparse.Namespace,
         role: str,
         *,
+        namespace: str = "default",
+        connect: list[str] | None = None,
+        security: str | None = None,
         service_id: str | None = None,
         lease_ms: int = DEFAULT_LEASE_MS,
         mode: str = "client",
@@ -104,7 +107,7 @@ class Service:
     ):
         self.role = role
         self.id = service_id or new_id(role)
-        self.keys = Keys(args.namespace)
+        self.keys = Keys(namespace)
         self.started = time.monotonic()
         self._stop = StopRequest()
         # handlers go in first: a SIGTERM right after READY must still mean a graceful stop
@@ -113,14 +116,25 @@ class Service:
         self._token: zenoh.LivelinessToken | None = None
         config = session_config(
             mode,
-            connect=args.connect,
+            connect=connect,
             listen=listen,
-            security=load_security(args.security),
+            security=load_security(security),
             lease_ms=lease_ms,
             connect_timeout_ms=CONNECT_STEP_MS if mode == "client" else None,
             adminspace=mode == "router",  # the router reads its real endpoints from it
         )
         self.session = self._open_waiting(config) if mode == "client" else open_session(config)
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, role: str, **kwargs: Any) -> Service:
+        """A Service for a sub-command's `--namespace`, `--connect` and `--security`."""
+        return cls(
+            role,
+            namespace=args.namespace,
+            connect=args.connect,
+            security=args.security,
+            **kwargs,
+        )
 
     def _open_waiting(self, config: zenoh.Config) -> zenoh.Session:
         """Open the session, one attempt per CONNECT_STEP_MS until the router answers."""

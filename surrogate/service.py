@@ -219,7 +219,7 @@ def cmd_surrogate(args: argparse.Namespace) -> int:
         warm_radius=args.warm_radius,
         admissible=functools.partial(inside_envelope, model),
     )
-    with Service(args, role="surrogate") as svc:
+    with Service.from_args(args, "surrogate") as svc:
         dispatcher = Dispatcher(
             svc.session,
             svc.keys,

@@ -103,7 +103,7 @@ def cmd_worker(args: argparse.Namespace) -> int:
     model = FootModel.from_level(args.mesh)
     model.assembler.warm_up()  # before READY: the first job is not slower than the next
     counts = {"solves": 0, "failed": 0, "busy": False, "seconds": 0.0}
-    with Service(args, role="worker", lease_ms=WORKER_LEASE_MS) as svc:
+    with Service.from_args(args, "worker", lease_ms=WORKER_LEASE_MS) as svc:
 
         def handler(body: dict[str, Any], ctx) -> dict[str, Any]:
             counts["busy"] = True

@@ -2,7 +2,6 @@
 The foot is the analytic one (tests/coordinator/test_job.py's AnalyticFarm); the service, its
 wire and the job runner are real."""
 
-import argparse
 import json
 import sys
 import threading
@@ -26,8 +25,7 @@ JOB = "[simulation]\ndt = 3.4e-4\n[sqp]\nmax_iterations = {n}\n"
 
 @pytest.fixture
 def service(router, namespace, tmp_path):
-    args = argparse.Namespace(connect=[router.endpoint], namespace=namespace, security=None)
-    with Service(args, role="coordinator") as svc:
+    with Service("coordinator", namespace=namespace, connect=[router.endpoint]) as svc:
         c = Coordinator(svc, JobBook(tmp_path / "book.json"), lambda spec: AnalyticFarm())
         c.start()
         yield c

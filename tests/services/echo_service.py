@@ -27,7 +27,7 @@ def main() -> None:
         time.sleep(field(body, "sleep", float, default=0.0, lo=0.0, hi=30.0))
         return {"echo": body}
 
-    with Service(args, role="worker", service_id=args.id, lease_ms=args.lease_ms) as svc:
+    with Service.from_args(args, "worker", service_id=args.id, lease_ms=args.lease_ms) as svc:
         svc.serve(svc.keys.worker_solve(svc.id), solve)
         svc.serve_status(lambda: {"kind": "echo"})
         svc.ready(token=svc.keys.worker_token(svc.id), extra={"namespace": args.namespace})
