@@ -12,6 +12,7 @@ from coordinator.jobfile import JobFileError, JobSpec
 from coordinator.verify import DirectFE
 from services.keys import Keys
 from surrogate.client import SurrogateClient
+from surrogate.settings import mismatch
 from workers.foot import FootModel
 
 
@@ -66,21 +67,15 @@ def surrogate_farm(session, keys: Keys, spec: JobSpec, dispatcher) -> ClientFarm
         lookahead=spec.surrogate.lookahead,
         lookahead_spacing=spec.surrogate.lookahead_spacing,
     )
-    info, s = client.info, client.info["settings"]
-    want = spec.surrogate
-    checks = [
-        ("model.fe_mesh", spec.model.fe_mesh, info["mesh"]),
-        ("surrogate.tol_force", want.tol_force, s["tolerances"][0]),
-        ("surrogate.tol_moment", want.tol_moment, s["tolerances"][1]),
-        ("surrogate.k_min", want.k_min, s["k_min"]),
-        ("surrogate.k_max", want.k_max, s["k_max"]),
-        ("surrogate.statistic", want.statistic, s["statistic"]),
-        ("surrogate.preset", want.preset == "guarded", s["guard_leverage"] is not None),
-    ]
-    for name, job_value, farm_value in checks:
-        if job_value != farm_value:
-            raise JobFileError(name, f"the job asks for {job_value!r}, the farm's surrogate "
-                               f"runs {farm_value!r}")  # fmt: skip
+    info = client.info
+    if spec.model.fe_mesh != info["mesh"]:
+        raise JobFileError("model.fe_mesh", f"the job asks for {spec.model.fe_mesh!r}, the "
+                           f"farm's surrogate runs {info['mesh']!r}")  # fmt: skip
+    differ = mismatch(spec.surrogate.lazy_settings(), client.replica.settings)
+    if differ:
+        name, job_value, farm_value = differ
+        raise JobFileError(name, f"the job asks for {job_value!r}, the farm's surrogate "
+                           f"runs {farm_value!r}")  # fmt: skip
     if model.fingerprint != info["fingerprint"]:
         raise JobFileError("model.fe_mesh", f"this FE model {model.fingerprint} is not the "
                            f"farm's {info['fingerprint']}")  # fmt: skip

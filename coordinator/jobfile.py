@@ -19,11 +19,10 @@ from typing import Any
 from coordinator.model import preset_names
 from services.contract import MESH_LEVELS
 from surrogate.core import MAX_LOOKAHEAD
+from surrogate.settings import DEFAULT, DEFAULT_PRESET, PRESETS, STATISTICS, LazySettings
 
 N_MUSCLES = 8  # muscle groups, left = right
 PAPER_NODES = (0.09, 0.18, 0.225, 0.27)  # s, excitation nodes of the paper
-STATISTICS = ("mse", "rmse")
-SURROGATE_PRESETS = ("paper", "guarded")  # guarded = paper + extrapolation guards (surrogate.lazy)
 
 
 class JobFileError(ValueError):
@@ -63,17 +62,24 @@ class SurrogateSpec:
     # preset took the 7 clustered points of the initial-state Newton as a database for the
     # whole jump (LOO error cannot see extrapolation, docs/decisions/guarded-surrogate.md), giving
     # negative stresses
-    preset: str = "guarded"
-    tol_force: float = 200.0  # N^2 on MSE_LOO of the force
-    tol_moment: float = 0.2  # (N m)^2 on MSE_LOO of the moment
-    k_min: int = 7
-    k_max: int = 20
-    statistic: str = "mse"  # what is compared with the tolerances: "mse" or "rmse"
+    preset: str = DEFAULT_PRESET
+    tol_force: float = DEFAULT.tolerances[0]  # N^2 on MSE_LOO of the force
+    tol_moment: float = DEFAULT.tolerances[1]  # (N m)^2 on MSE_LOO of the moment
+    k_min: int = DEFAULT.k_min
+    k_max: int = DEFAULT.k_max
+    statistic: str = DEFAULT.statistic  # what is compared with the tolerances: "mse" or "rmse"
     seed_database: str = ""  # surrogate SQLite file to start from; "" = empty (the paper)
     # candidate poses ahead of each miss on its path, solved in the same FE round when they
     # would miss too (surrogate.client): the width of a round, whatever the number of workers
     lookahead: int = 1
     lookahead_spacing: float = 0.006  # L1, normalised inputs; above the round separation
+
+    def lazy_settings(self) -> LazySettings:
+        """The learner's settings this job asks for (the preset with the job's changes)."""
+        return LazySettings.from_preset(
+            self.preset, tol_force=self.tol_force, tol_moment=self.tol_moment,
+            k_min=self.k_min, k_max=self.k_max, statistic=self.statistic,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -205,10 +211,8 @@ def _surrogate(d: dict[str, Any]) -> SurrogateSpec:
             "lookahead", "lookahead_spacing"}  # fmt: skip
     _no_unknown(d, keys, "surrogate")
     preset = _string(d, "preset", SurrogateSpec.preset, "surrogate")
-    if preset not in SURROGATE_PRESETS:
-        raise JobFileError(
-            "surrogate.preset", f"must be one of {SURROGATE_PRESETS}, got {preset!r}"
-        )
+    if preset not in PRESETS:
+        raise JobFileError("surrogate.preset", f"must be one of {PRESETS}, got {preset!r}")
     tol_force = _positive(d, "tol_force", SurrogateSpec.tol_force, "surrogate")
     tol_moment = _positive(d, "tol_moment", SurrogateSpec.tol_moment, "surrogate")
     k_min = _integer(d, "k_min", SurrogateSpec.k_min, "surrogate")
@@ -227,9 +231,14 @@ def _surrogate(d: dict[str, Any]) -> SurrogateSpec:
             "surrogate.lookahead", f"must be in [0, {MAX_LOOKAHEAD}], got {lookahead}"
         )
     spacing = _positive(d, "lookahead_spacing", SurrogateSpec.lookahead_spacing, "surrogate")
-    return SurrogateSpec(
+    spec = SurrogateSpec(
         preset, tol_force, tol_moment, k_min, k_max, statistic, seed, lookahead, spacing
     )
+    try:
+        spec.lazy_settings()  # the learner's own rules, beyond the field checks above
+    except ValueError as exc:
+        raise JobFileError("surrogate", str(exc)) from None
+    return spec
 
 
 def _sqp(d: dict[str, Any]) -> SQPSpec:

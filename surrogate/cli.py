@@ -10,6 +10,7 @@ from pathlib import Path
 
 from services.cli import count, mesh_option, number
 from services.contract import OUTPUTS
+from surrogate.settings import DEFAULT, DEFAULT_PRESET, PRESETS, STATISTICS
 
 
 def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:
@@ -20,16 +21,20 @@ def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -
     mesh_option(p, "FE mesh level; its fingerprint selects the point table")
     p.add_argument(
         "--preset",
-        default="guarded",
-        choices=("guarded", "paper"),
+        default=DEFAULT_PRESET,
+        choices=PRESETS,
         help="lazy-learning settings: paper = Halloran 2009 exactly, guarded = paper + "
         "leverage and distance guards against extrapolation (%(default)s)",
     )
-    p.add_argument("--k-min", type=int, help="fewest neighbours of a local fit (preset: 7)")
-    p.add_argument("--k-max", type=int, help="most neighbours of a local fit (preset: 20)")
+    p.add_argument(
+        "--k-min", type=int, help=f"fewest neighbours of a local fit (preset: {DEFAULT.k_min})"
+    )
+    p.add_argument(
+        "--k-max", type=int, help=f"most neighbours of a local fit (preset: {DEFAULT.k_max})"
+    )
     p.add_argument("--tol-force", type=float, help="force tolerance, N^2 (mse) or N (rmse)")
     p.add_argument("--tol-moment", type=float, help="moment tolerance, (N m)^2 or N m")
-    p.add_argument("--statistic", choices=("mse", "rmse"), help="what the tolerances bound")
+    p.add_argument("--statistic", choices=STATISTICS, help="what the tolerances bound")
     p.add_argument(
         "--round-size",
         type=count(1),

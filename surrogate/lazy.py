@@ -42,67 +42,18 @@ implementation of the same algorithm as an independent reference.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from services.contract import N_OUTPUTS
 from surrogate import kernel
 from surrogate.index import NeighbourIndex
+from surrogate.settings import LazySettings
 
 GATED = (0, 1)  # outputs whose error estimate decides FE: force and moment
 _MAX_CACHE = 200_000  # fits kept; a batch that would exceed it starts the cache afresh
 LINE_TOLERANCE = kernel.LINE_TOLERANCE  # on the line: within this x the points' extent along it
-
-
-@dataclass(frozen=True)
-class LazySettings:
-    """Settings of the learner; `LazySettings.paper()` is Halloran et al.'s configuration."""
-
-    k_min: int = 7
-    k_max: int = 20
-    tolerances: tuple[float, float] = (200.0, 0.2)  # force, moment; units per `statistic`
-    statistic: Literal["mse", "rmse"] = "mse"
-    weights: tuple[float, float] = (1.0, 1.0)  # on talus_height, foot_angle after normalising
-    ridge: float = 0.0  # 1/lambda of the toolbox's RLS; 1e-6 mimics its default lambda = 1e6
-    model: Literal["linear", "quadratic"] = "linear"
-    guard_distance: float | None = None  # max normalised L1 distance to the nearest point
-    guard_leverage: float | None = None  # max leverage h_q of the query under the chosen fit
-
-    def __post_init__(self) -> None:
-        n_par = 3 if self.model == "linear" else 6
-        if self.model not in ("linear", "quadratic"):
-            raise ValueError(f"model must be 'linear' or 'quadratic', got {self.model!r}")
-        if self.statistic not in ("mse", "rmse"):
-            raise ValueError(f"statistic must be 'mse' or 'rmse', got {self.statistic!r}")
-        if not (n_par < self.k_min <= self.k_max):
-            raise ValueError(
-                f"need {n_par} < k_min <= k_max for a {self.model} model, "
-                f"got k_min={self.k_min}, k_max={self.k_max}"
-            )
-        if len(self.tolerances) != 2 or not all(t > 0 for t in self.tolerances):
-            raise ValueError(f"tolerances must be two positive numbers, got {self.tolerances}")
-        if self.ridge < 0 or not all(w > 0 for w in self.weights):
-            raise ValueError("ridge must be >= 0 and weights > 0")
-
-    @classmethod
-    def paper(cls) -> LazySettings:
-        """k 7..20, linear, Manhattan, unit weights, MSE_LOO vs 200 N^2 and 0.2 (N m)^2."""
-        return cls()
-
-    @classmethod
-    def guarded(cls) -> LazySettings:
-        """The paper preset plus two guards against extrapolation (fefarm's default): the
-        query's leverage h_q <= 2 and its nearest point within 0.004 (normalised L1, about
-        0.5 mm of talus height on the foot's contact range). Measured on analytic contact loads
-        from a cold start, the leverage guard alone left the moment's true MSE at 2-5x its
-        tolerance (queries walking off the end of a cached fit); the distance guard brings it
-        inside at ~13 % more FE solves (docs/surrogate.md)."""
-        return cls(guard_leverage=2.0, guard_distance=0.004)
-
-    @property
-    def n_parameters(self) -> int:
-        return 3 if self.model == "linear" else 6
 
 
 @dataclass(frozen=True)

@@ -37,21 +37,14 @@ MAX_BATCH = 100_000
 def settings_from_args(args: argparse.Namespace):
     from surrogate.lazy import LazySettings
 
-    base = LazySettings.paper() if args.preset == "paper" else LazySettings.guarded()
-    changes = {}
-    if args.tol_force is not None or args.tol_moment is not None:
-        changes["tolerances"] = (
-            args.tol_force if args.tol_force is not None else base.tolerances[0],
-            args.tol_moment if args.tol_moment is not None else base.tolerances[1],
-        )
-    if args.statistic:
-        changes["statistic"] = args.statistic
-    for name in ("k_min", "k_max"):
-        if getattr(args, name) is not None:
-            changes[name] = getattr(args, name)
-    from dataclasses import replace
-
-    return replace(base, **changes)
+    return LazySettings.from_preset(
+        args.preset,
+        tol_force=args.tol_force,
+        tol_moment=args.tol_moment,
+        k_min=args.k_min,
+        k_max=args.k_max,
+        statistic=args.statistic,
+    )
 
 
 class SurrogateService:
