@@ -142,6 +142,7 @@ def one_run(router, spec, workers: int, solve_time: float, folder: Path) -> dict
         return {"workers": workers, "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
                 "solves": c.solves, "rounds": c.rounds, "lookahead_solves": c.ahead_solves,
                 "fe_usage": result["fe_usage"], "jump_height": result["jump_height"],
+                "fe_rounds_s": round(c.solve_seconds, 2),
                 "result": {k: v for k, v in result.items() if k != "wall_time"}}  # fmt: skip
     finally:
         worker_session.close()
@@ -154,7 +155,10 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=3, help="SQP iterations (%(default)s)")
     ap.add_argument("--lookahead", type=int, default=7, help="candidates per miss (%(default)s)")
     ap.add_argument("--spacing", type=float, default=None, help="lookahead spacing (job's)")
-    ap.add_argument("--solve-time", type=float, default=0.063, help="s per solve (%(default)s)")
+    ap.add_argument(
+        "--solve-time", type=float, default=0.059,
+        help="s per solve (%(default)s: the median FE solve of benchmarks/results/jump_full)",
+    )  # fmt: skip
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4, 8])
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -196,10 +200,13 @@ def main() -> None:
     print(f"machine: {report['machine']}")
     print(f"lookahead {args.lookahead} at {report['lookahead_spacing']}, {args.iterations} SQP "
           f"iterations, stand-in solve {1e3 * args.solve_time:.0f} ms")  # fmt: skip
-    print(f"{'workers':>7} {'wall s':>8} {'speed-up':>8} {'serial fraction':>15}")
+    print(f"{'workers':>7} {'wall s':>8} {'speed-up':>8} {'serial fraction':>15} "
+          f"{'FE rounds s':>11} {'FE speed-up':>11}")  # fmt: skip
     for r in report["runs"]:
         s = "" if r["serial_fraction"] is None else f"{r['serial_fraction']:.3f}"
-        print(f"{r['workers']:>7} {r['wall_s']:>8.1f} {r['speedup']:>8.2f} {s:>15}")
+        fe = base["fe_rounds_s"] / r["fe_rounds_s"]
+        print(f"{r['workers']:>7} {r['wall_s']:>8.1f} {r['speedup']:>8.2f} {s:>15} "
+              f"{r['fe_rounds_s']:>11.1f} {fe:>11.2f}")  # fmt: skip
     print(f"result.json identical for {args.workers} workers: {same}; "
           f"FE points never the nearest of a hit: {report['wasted_fraction']:.1%}")  # fmt: skip
     out = ROOT / "benchmarks" / "results" / "scale_out.json"
