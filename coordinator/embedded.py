@@ -20,7 +20,7 @@ from services.keys import Keys
 from services.runtime import one_blas_thread
 from services.supervisor import ChildFailed, ChildSpec, Supervisor
 from surrogate.dispatch import Dispatcher
-from workers.foot import FootModel
+from workers.foot import FootShape
 
 
 def surrogate_args(spec: JobSpec, run: Path) -> list[str]:
@@ -115,7 +115,7 @@ def verify_embedded(args: argparse.Namespace) -> int:
             if not args.connect:
                 args.connect = [start_farm(sup, spec, run, args.namespace, args.workers,
                                            coordinator=False)]  # fmt: skip
-            model = FootModel.from_level(spec.model.fe_mesh)
+            model = FootShape.from_level(spec.model.fe_mesh)
             with client_session(args) as session:
                 keys = Keys(args.namespace)
                 dispatcher = Dispatcher(session, keys, model.fingerprint)

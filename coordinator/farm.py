@@ -13,7 +13,7 @@ from coordinator.verify import DirectFE
 from services.keys import Keys
 from surrogate.client import SurrogateClient
 from surrogate.settings import mismatch
-from workers.foot import FootModel
+from workers.foot import FootShape
 
 
 class ClientFarm:
@@ -59,7 +59,7 @@ def surrogate_farm(session, keys: Keys, spec: JobSpec, dispatcher) -> ClientFarm
     """A Farm on the running surrogate service, with direct FE through `dispatcher` (a
     surrogate.dispatch.Dispatcher); the job's FE mesh and surrogate settings must be the
     service's (a farm serves one FE model), else JobFileError names the field."""
-    model = FootModel.from_level(spec.model.fe_mesh)
+    model = FootShape.from_level(spec.model.fe_mesh)
     client = SurrogateClient(
         session,
         keys,

@@ -37,7 +37,7 @@ from services.codec import ENCODING, SchemaError, pack
 from services.rpc import Context
 from services.runtime import Service, one_blas_thread
 from surrogate.dispatch import Dispatcher
-from workers.foot import FootModel
+from workers.foot import FootShape
 
 
 def _job_id(spec: JobSpec) -> str:
@@ -176,7 +176,7 @@ def cmd_coordinator(args: argparse.Namespace) -> int:
         dispatchers: dict[str, Dispatcher] = {}
 
         def farm_for(spec: JobSpec) -> ClientFarm:
-            fp = FootModel.from_level(spec.model.fe_mesh).fingerprint
+            fp = FootShape.from_level(spec.model.fe_mesh).fingerprint
             if fp not in dispatchers:  # direct FE jobs go to the workers of that FE model
                 dispatchers[fp] = Dispatcher(svc.session, svc.keys, fp)
             return surrogate_farm(svc.session, svc.keys, spec, dispatchers[fp])

@@ -100,9 +100,9 @@ def cmd_db(args: argparse.Namespace) -> int:
             return 2
         fingerprint = args.fingerprint
         if fingerprint is None:
-            from workers.foot import FootModel
+            from workers.foot import FootShape
 
-            fingerprint = FootModel.from_level(args.mesh).fingerprint
+            fingerprint = FootShape.from_level(args.mesh).fingerprint
         table = store.table(fingerprint)
         if args.action == "export":
             n = table.export_npz(args.file)

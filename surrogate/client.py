@@ -87,9 +87,9 @@ class SurrogateClient:
             self._sync(self.info)
             self._start = len(self.replica)
             if in_contact is None:
-                from workers.foot import FootModel
+                from workers.foot import FootShape
 
-                model = FootModel.from_level(self.info["mesh"])
+                model = FootShape.from_level(self.info["mesh"])
                 if model.fingerprint != self.info["fingerprint"]:
                     raise RuntimeError(
                         f"local FE model {model.fingerprint!r} is not the service's "

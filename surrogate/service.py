@@ -188,14 +188,14 @@ def cmd_surrogate(args: argparse.Namespace) -> int:
     from surrogate.dispatch import Dispatcher
     from surrogate.lazy import LazyLearner
     from surrogate.store import Store, StoreError
-    from workers.foot import FootModel
+    from workers.foot import FootShape
 
     try:
         settings = settings_from_args(args)
     except ValueError as e:
         print(f"fefarm surrogate: invalid settings: {e}", file=sys.stderr)
         return 2
-    model = FootModel.from_level(args.mesh)
+    model = FootShape.from_level(args.mesh)
     try:
         store = Store(args.db)
         table = store.table(model.fingerprint)

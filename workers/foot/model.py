@@ -137,7 +137,11 @@ class Standing:
     rearfoot_share: float
 
 
-class FootModel:
+class FootShape:
+    """The FE foot without its solver: mesh, rigid skin, envelope and model fingerprint. What
+    the coordinator and the surrogate need (contact test, envelope edge, pose check, identity of
+    the FE model), built without the contact surface, the joint and the Newton solver."""
+
     def __init__(
         self,
         level: str = "default",
@@ -162,35 +166,22 @@ class FootModel:
         def nodes_of(edges: np.ndarray) -> np.ndarray:
             return np.concatenate([np.unique(edges), midnodes(edges)])
 
-        bone = nodes_of(self.mesh.bone)
-        phal = nodes_of(self.mesh.phalanx)
+        self.bone_nodes = bone = nodes_of(self.mesh.bone)
+        self.phalanx_nodes = phal = nodes_of(self.mesh.phalanx)
         sk = self.mesh.skin
-        triples = np.stack([sk[:, 0], midnodes(sk), sk[:, 1]], axis=1)
+        self._skin_triples = np.stack([sk[:, 0], midnodes(sk), sk[:, 1]], axis=1)
         tied = np.zeros(asm.nn, dtype=bool)
         tied[bone] = tied[phal] = True
-        cand = np.unique(triples)
-        cand = cand[~tied[cand]]
-        self.contact = ContactSurface(cand, triples, self.geometry.thickness)
-        self.bone_nodes, self.phalanx_nodes = bone, phal
-        g = self.geometry
-        self.joint = ArticularContact(
-            np.asarray(g.mth_centre),
-            np.asarray(g.phalanx_base),
-            g.phalanx_centre,
-            g.mth_radius + g.phalanx_radius + g.mtp_clearance,
-            JOINT_STIFFNESS,
-            JOINT_ROTATIONAL_STIFFNESS,
-        )
-        self.solver = Solver(
-            asm, bone, phal, g.phalanx_centre, self.contact, self.joint, self.settings
-        )
+        cand = np.unique(self._skin_triples)
+        self._skin_nodes = cand = cand[~tied[cand]]
         self._skin = asm.nodes[cand]
         # skin carried by the main bone (everything behind the phalanx): the envelope's measure
         self._ball_heel = self._skin[self._skin[:, 0] <= self.geometry.x_phalanx]
         self.fingerprint = self._fingerprint()
 
     @classmethod
-    def from_level(cls, level: str = "default", **kwargs) -> FootModel:
+    def from_level(cls, level: str = "default", **kwargs):
+        """cls (FootShape or FootModel) on mesh `level`."""
         if level not in LEVELS:
             raise ValueError(f"mesh level {level!r} is not one of {sorted(LEVELS)}")
         return cls(level=level, **kwargs)
@@ -248,10 +239,6 @@ class FootModel:
         """bool[n]: does the undeformed foot touch the ground at each (talus_height, foot_angle)?"""
         return self.indentation(poses) > 0.0
 
-    def onset_height(self, theta: float) -> float:
-        """Talus height [m] at which the undeformed foot first touches the ground."""
-        return self.solver.onset_height(theta)
-
     def check_pose(self, y, theta) -> tuple[float, float]:
         vals = []
         for name, v in (("talus_height", y), ("foot_angle", theta)):
@@ -280,6 +267,44 @@ class FootModel:
                 f"(lowest admissible talus_height {y + d - dmax:.5f} m)"
             )
         return y, theta
+
+
+class FootModel(FootShape):
+    """The FE foot: its shape (FootShape) with the contact surface, the MTP joint and the
+    Newton solver; `solve` answers a pose."""
+
+    def __init__(
+        self,
+        level: str = "default",
+        geometry: FootGeometry | None = None,
+        tissue: Ogden = ERDEMIR_2006,
+        mtp: NeoHookean = MTP_ELEMENTS,
+        settings: SolverSettings | None = None,
+    ):
+        super().__init__(level, geometry, tissue, mtp, settings)
+        g = self.geometry
+        self.contact = ContactSurface(self._skin_nodes, self._skin_triples, g.thickness)
+        self.joint = ArticularContact(
+            np.asarray(g.mth_centre),
+            np.asarray(g.phalanx_base),
+            g.phalanx_centre,
+            g.mth_radius + g.phalanx_radius + g.mtp_clearance,
+            JOINT_STIFFNESS,
+            JOINT_ROTATIONAL_STIFFNESS,
+        )
+        self.solver = Solver(
+            self.assembler,
+            self.bone_nodes,
+            self.phalanx_nodes,
+            g.phalanx_centre,
+            self.contact,
+            self.joint,
+            self.settings,
+        )
+
+    def onset_height(self, theta: float) -> float:
+        """Talus height [m] at which the undeformed foot first touches the ground."""
+        return self.solver.onset_height(theta)
 
     # ------------------------------------------------------------------ states
     def _config(self, state: FootState) -> Config:
