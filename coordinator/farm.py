@@ -10,9 +10,9 @@ import numpy as np
 from coordinator.foot import FootLoads
 from coordinator.jobfile import JobFileError, JobSpec
 from coordinator.verify import DirectFE
+from services.contract import mismatch
 from services.keys import Keys
 from surrogate.client import SurrogateClient
-from surrogate.settings import mismatch
 from workers.foot import FootShape
 
 

@@ -25,7 +25,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from coordinator.foot import ANGLE_ARM, EnvelopeClamp, FootLoads, envelope_margin
+from coordinator.initial import cached_initial_state
 from coordinator.jobfile import JobFileError, JobSpec, job_from_dict
+from coordinator.model import Model
 from coordinator.optimize import Call, Evaluation, Iterate, Optimization, Stop, maximize
 from coordinator.results import (
     read_history,
@@ -35,6 +37,7 @@ from coordinator.results import (
     write_history,
     write_json,
 )
+from coordinator.simulate import simulate
 
 SOURCES = ("fe", "surrogate", "exact")
 # the job's phases in result.json's wall_time, which add up to its "total"; the other entries
@@ -210,8 +213,6 @@ class _JobRun:
         return self.farm.lowest_talus_height(theta) + ENVELOPE_MARGIN
 
     def execute(self) -> dict[str, Any]:
-        from coordinator.initial import cached_initial_state
-        from coordinator.model import Model
 
         self.model = Model.from_preset(self.spec.model.preset)
         check_against_model(self.spec, self.model)
@@ -238,7 +239,6 @@ class _JobRun:
 
     def evaluate(self, X: np.ndarray) -> list[Evaluation]:
         """The optimiser's simulations of X, clamped to the envelope, with their sources."""
-        from coordinator.simulate import simulate
 
         if self.cancelled():
             raise Stop("cancelled")
@@ -326,7 +326,6 @@ class _JobRun:
 
     def final_simulation(self, opt: Optimization) -> float:
         """The optimum simulated once more for its trajectories: its envelope margin [m]."""
-        from coordinator.simulate import simulate
 
         t0 = time.perf_counter()
         self.say("final simulation", jump_height=opt.objective)

@@ -17,9 +17,15 @@ from pathlib import Path
 from typing import Any
 
 from coordinator.model import preset_names
-from services.contract import MESH_LEVELS
+from services.contract import (
+    DEFAULT,
+    DEFAULT_PRESET,
+    MESH_LEVELS,
+    PRESETS,
+    STATISTICS,
+    LazySettings,
+)
 from surrogate.core import MAX_LOOKAHEAD
-from surrogate.settings import DEFAULT, DEFAULT_PRESET, PRESETS, STATISTICS, LazySettings
 
 N_MUSCLES = 8  # muscle groups, left = right
 PAPER_NODES = (0.09, 0.18, 0.225, 0.27)  # s, excitation nodes of the paper

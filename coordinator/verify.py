@@ -25,7 +25,11 @@ from typing import Any
 import numpy as np
 
 from coordinator.foot import FootLoads
-from coordinator.results import write_json
+from coordinator.initial import cached_initial_state
+from coordinator.jobfile import job_from_dict
+from coordinator.model import Model
+from coordinator.results import read_json, write_json
+from coordinator.simulate import simulate
 from services.contract import OUTPUTS, FEJob, FESolveError, Solve, pose_key
 
 
@@ -108,11 +112,6 @@ def verify_run(
     (A squat solved on the surrogate would differentiate it by finite differences of 1e-7 m,
     which are not derivatives; one such Newton step left the envelope and a verification
     stopped with PoseOutsideEnvelope.) Writes RUN/verify.json and RUN/verify.npz."""
-    from coordinator.initial import cached_initial_state
-    from coordinator.jobfile import job_from_dict
-    from coordinator.model import Model
-    from coordinator.results import read_json
-    from coordinator.simulate import simulate
 
     result = read_json(run / "result.json")
     spec = job_from_dict(read_json(run / "job.json"))

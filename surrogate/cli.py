@@ -9,8 +9,7 @@ import sys
 from pathlib import Path
 
 from services.cli import count, mesh_option, number
-from services.contract import OUTPUTS
-from surrogate.settings import DEFAULT, DEFAULT_PRESET, PRESETS, STATISTICS
+from services.contract import DEFAULT, DEFAULT_PRESET, OUTPUTS, PRESETS, STATISTICS
 
 
 def register(sub: argparse._SubParsersAction, common: argparse.ArgumentParser) -> None:

@@ -46,10 +46,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from services.contract import N_OUTPUTS
+from services.contract import N_OUTPUTS, LazySettings
 from surrogate import kernel
 from surrogate.index import NeighbourIndex
-from surrogate.settings import LazySettings
 
 GATED = (0, 1)  # outputs whose error estimate decides FE: force and moment
 _MAX_CACHE = 200_000  # fits kept; a batch that would exceed it starts the cache afresh

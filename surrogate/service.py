@@ -31,11 +31,19 @@ from typing import Any
 
 import numpy as np
 
+from services.codec import ENCODING, SchemaError, array, field, pack
+from services.contract import LazySettings
+from services.runtime import Service, one_blas_thread
+from surrogate.core import MAX_LOOKAHEAD, Surrogate
+from surrogate.dispatch import Dispatcher
+from surrogate.lazy import LazyLearner
+from surrogate.store import Store, StoreError
+from workers.foot import FootShape
+
 MAX_BATCH = 100_000
 
 
 def settings_from_args(args: argparse.Namespace):
-    from surrogate.lazy import LazySettings
 
     return LazySettings.from_preset(
         args.preset,
@@ -80,8 +88,6 @@ class SurrogateService:
         }
 
     def query(self, body: dict[str, Any], ctx=None) -> dict[str, Any]:
-        from services.codec import SchemaError, array, field
-        from surrogate.core import MAX_LOOKAHEAD
 
         poses = field(body, "poses", array, shape=(None, 2), finite=True, max_rows=MAX_BATCH)
         known = field(body, "known", int, default=None, lo=0)
@@ -171,7 +177,6 @@ def inside_envelope(model, poses: np.ndarray) -> np.ndarray:
 
 class _Publisher:
     def __init__(self, session, key: str) -> None:
-        from services.codec import ENCODING, pack
 
         self._pub = session.declare_publisher(key, encoding=ENCODING)
         self._pack = pack
@@ -181,14 +186,8 @@ class _Publisher:
 
 
 def cmd_surrogate(args: argparse.Namespace) -> int:
-    from services.runtime import Service, one_blas_thread
 
     one_blas_thread()
-    from surrogate.core import Surrogate
-    from surrogate.dispatch import Dispatcher
-    from surrogate.lazy import LazyLearner
-    from surrogate.store import Store, StoreError
-    from workers.foot import FootShape
 
     try:
         settings = settings_from_args(args)

@@ -24,6 +24,10 @@ import time
 from typing import Any
 
 from services.cli import mesh_option, number
+from services.codec import array, field
+from services.config import WORKER_LEASE_MS
+from services.runtime import Service, one_blas_thread
+from workers.foot import FootModel, FootState, NotConverged
 
 HEARTBEAT_S = 1.0
 
@@ -48,8 +52,6 @@ def solve_job(
     model: Any, body: dict[str, Any], worker_id: str, progress, heartbeat: float = HEARTBEAT_S
 ) -> dict[str, Any]:
     """Run one job on `model` (a workers.foot.FootModel); `progress(dict)` is the heartbeat."""
-    from services.codec import array, field
-    from workers.foot import FootState, NotConverged
 
     pose = field(body, "pose", array, shape=(2,))
     fingerprint = field(body, "fingerprint", str, default=None)
@@ -94,11 +96,8 @@ def solve_job(
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from services.runtime import Service, one_blas_thread
 
     one_blas_thread()
-    from services.config import WORKER_LEASE_MS
-    from workers.foot import FootModel
 
     model = FootModel.from_level(args.mesh)
     model.assembler.warm_up()  # before READY: the first job is not slower than the next

@@ -5,7 +5,7 @@ import dataclasses
 import pytest
 
 from coordinator.jobfile import SurrogateSpec, parse_job
-from surrogate.settings import DEFAULT, DEFAULT_PRESET, PRESETS, LazySettings, mismatch
+from services.contract import DEFAULT, DEFAULT_PRESET, PRESETS, LazySettings, mismatch
 
 
 def test_presets_and_changes():
@@ -22,7 +22,7 @@ def test_presets_and_changes():
 
 
 def test_the_job_files_defaults_are_the_learners():
-    """Defaults are stated once (surrogate.settings): an empty [surrogate] section asks for
+    """Defaults are stated once (services.contract): an empty [surrogate] section asks for
     exactly the default learner, and every field the job file lets one change maps onto it."""
     assert SurrogateSpec().lazy_settings() == DEFAULT
     assert parse_job("").surrogate.lazy_settings() == DEFAULT
