@@ -13,6 +13,7 @@ child group in reverse start order, then SIGKILL to those still alive after the 
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import signal
@@ -47,8 +48,6 @@ def die_with_parent() -> None:
     parent = os.environ.pop(PARENT_ENV, None)  # not inherited by this child's own children
     if not parent or not sys.platform.startswith("linux"):
         return
-    import ctypes
-
     pr_set_pdeathsig = 1
     ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
     if os.getppid() != int(parent):  # the supervisor died before prctl took effect

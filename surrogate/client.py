@@ -31,6 +31,7 @@ from services.keys import Keys
 from services.rpc import NoReplier, RpcTimeout, call
 from surrogate.core import SOURCE_DTYPE, lookahead_candidates
 from surrogate.lazy import LazyLearner, LazySettings
+from workers.foot import FootShape
 
 
 @dataclass
@@ -87,8 +88,6 @@ class SurrogateClient:
             self._sync(self.info)
             self._start = len(self.replica)
             if in_contact is None:
-                from workers.foot import FootShape
-
                 model = FootShape.from_level(self.info["mesh"])
                 if model.fingerprint != self.info["fingerprint"]:
                     raise RuntimeError(
