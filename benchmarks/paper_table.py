@@ -28,11 +28,12 @@ sys.path.insert(0, str(ROOT))
 
 
 def run_everything(job: Path, run: Path, workers: int, verify: bool) -> dict:
-    from coordinator.client import client_session, submit_and_watch
+    from coordinator.client import submit_and_watch
     from coordinator.embedded import start_farm
     from coordinator.farm import surrogate_farm
     from coordinator.jobfile import load_job
     from coordinator.verify import verify_run
+    from services.config import client_session
     from services.keys import Keys
     from services.rpc import gather
     from services.supervisor import Supervisor
@@ -55,7 +56,7 @@ def run_everything(job: Path, run: Path, workers: int, verify: bool) -> dict:
             if submit_and_watch(args) != 0:
                 raise SystemExit("the job did not finish; see services.log")
             extra["job_wall_s"] = time.perf_counter() - t0
-            with client_session(args) as session:
+            with client_session(args.connect, args.security) as session:
                 keys = Keys(ns)
                 st = [r.body for r in gather(session, keys.status_glob, timeout=5.0) if r.ok]
                 fe = [b for b in st if b.get("role") == "worker"]

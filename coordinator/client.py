@@ -14,17 +14,9 @@ from coordinator.console import ProgressLine, print_result
 from coordinator.jobbook import FINAL_STATES
 from coordinator.jobfile import JobFileError, load_job
 from services.codec import CodecError, unpack
-from services.config import DEFAULT_ENDPOINT, load_security, open_session, session_config
+from services.config import client_session
 from services.keys import Keys
 from services.rpc import call
-
-
-def client_session(args: argparse.Namespace):
-    """A client session to the router at `--connect` (default: the local one)."""
-    endpoints = args.connect or [DEFAULT_ENDPOINT]
-    return open_session(
-        session_config("client", connect=endpoints, security=load_security(args.security))
-    )
 
 
 def watch_job(session, keys: Keys, job_id: str, show: Callable[[dict[str, Any]], None]) -> dict:
@@ -65,7 +57,7 @@ def submit_and_watch(args: argparse.Namespace, out=None) -> int:
         return 1
     output = Path(args.output) if args.output else spec.output_dir
     try:
-        session = client_session(args)
+        session = client_session(args.connect, args.security)
     except ConnectionError as e:
         print(f"fefarm submit: {e}", file=sys.stderr)
         return 2

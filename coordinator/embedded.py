@@ -11,11 +11,12 @@ import sys
 import threading
 from pathlib import Path
 
-from coordinator.client import client_session, submit_and_watch
+from coordinator.client import submit_and_watch
 from coordinator.farm import surrogate_farm
 from coordinator.jobfile import JobFileError, JobSpec, job_from_dict, load_job
 from coordinator.results import read_json
 from coordinator.verify import verify_run
+from services.config import client_session
 from services.keys import Keys
 from services.runtime import one_blas_thread
 from services.supervisor import ChildFailed, ChildSpec, Supervisor
@@ -116,7 +117,7 @@ def verify_embedded(args: argparse.Namespace) -> int:
                 args.connect = [start_farm(sup, spec, run, args.namespace, args.workers,
                                            coordinator=False)]  # fmt: skip
             model = FootShape.from_level(spec.model.fe_mesh)
-            with client_session(args) as session:
+            with client_session(args.connect, args.security) as session:
                 keys = Keys(args.namespace)
                 dispatcher = Dispatcher(session, keys, model.fingerprint)
                 try:

@@ -143,12 +143,11 @@ def _details(body: dict[str, Any]) -> str:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from services.config import load_security, open_session, session_config
+    from services.config import client_session
 
     endpoints = args.connect or [DEFAULT_ENDPOINT]
-    config = session_config("client", connect=endpoints, security=load_security(args.security))
     try:
-        session = open_session(config)
+        session = client_session(endpoints, args.security)
     except ConnectionError as e:
         print(
             f"fefarm status: no router reachable at {', '.join(endpoints)} ({e})", file=sys.stderr

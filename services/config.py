@@ -305,3 +305,13 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
         )
         reason = str(e).split(" at /")[0]  # drop the Rust source location
         raise ConnectionError(f"cannot open a Zenoh session with {endpoints}: {reason}") from e
+
+
+def client_session(connect: list[str] | None, security: str | None) -> zenoh.Session:
+    """A client session to the routers at `connect` (default: the local one), with the security
+    file's settings (None: $FEFARM_SECURITY if set): what every command that talks to a farm
+    opens."""
+    endpoints = list(connect or [DEFAULT_ENDPOINT])
+    return open_session(
+        session_config("client", connect=endpoints, security=load_security(security))
+    )

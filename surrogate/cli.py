@@ -124,12 +124,11 @@ def cmd_surrogate(args: argparse.Namespace) -> int:
 def cmd_query(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from services.config import load_security, open_session, session_config
+    from services.config import client_session
     from services.keys import Keys
     from services.rpc import call
 
-    cfg = session_config("client", connect=args.connect, security=load_security(args.security))
-    session = open_session(cfg)
+    session = client_session(args.connect, args.security)
     try:
         res = call(
             session,
